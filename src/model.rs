@@ -49,9 +49,21 @@ impl Default for VehicleParams {
 impl VehicleParams {
     /// Checks every field is finite and physically plausible.
     pub fn validate(&self) -> Result<(), ModelError> {
-        check("wheel_radius_m", self.wheel_radius_m, 0.01, 5.0, "0.01..=5.0 m")?;
+        check(
+            "wheel_radius_m",
+            self.wheel_radius_m,
+            0.01,
+            5.0,
+            "0.01..=5.0 m",
+        )?;
         check("gauge_m", self.gauge_m, 0.1, 20.0, "0.1..=20.0 m")?;
-        check("max_speed_mps", self.max_speed_mps, 0.01, 10.0, "0.01..=10.0 m/s")?;
+        check(
+            "max_speed_mps",
+            self.max_speed_mps,
+            0.01,
+            10.0,
+            "0.01..=10.0 m/s",
+        )?;
         check("length_m", self.length_m, 0.1, 100.0, "0.1..=100.0 m")?;
         check("width_m", self.width_m, 0.1, 100.0, "0.1..=100.0 m")?;
         Ok(())
@@ -100,17 +112,7 @@ impl VehicleParams {
         let v_r = self.body_rates(u_ref).speed_mps;
         let (s, c) = pose_ref.heading_rad.sin_cos();
         let t = dt_s;
-        let a = Matrix3::new(
-            1.0,
-            0.0,
-            -t * v_r * s,
-            0.0,
-            1.0,
-            t * v_r * c,
-            0.0,
-            0.0,
-            1.0,
-        );
+        let a = Matrix3::new(1.0, 0.0, -t * v_r * s, 0.0, 1.0, t * v_r * c, 0.0, 0.0, 1.0);
         let h = t * r / 2.0;
         let g = r * t / self.gauge_m;
         let b = Matrix3x2::new(h * c, h * c, h * s, h * s, -g, g);
@@ -323,7 +325,8 @@ mod tests {
         let k = p.curvature(w).unwrap();
         assert!((k - 0.1).abs() < 1e-12);
         // Eq. (23) written with wheel speeds.
-        let k23 = 2.0 * (w.right_rad_s - w.left_rad_s) / (p.gauge_m * (w.left_rad_s + w.right_rad_s));
+        let k23 =
+            2.0 * (w.right_rad_s - w.left_rad_s) / (p.gauge_m * (w.left_rad_s + w.right_rad_s));
         assert!((k - k23).abs() < 1e-12);
         assert_eq!(p.curvature(WheelSpeeds::new(1.0, -1.0)), None);
     }
@@ -351,7 +354,10 @@ mod tests {
         for a in [-10.0, -3.2, 0.0, 3.2, 7.0, std::f64::consts::PI] {
             let w = wrap_angle(a);
             assert!(w > -std::f64::consts::PI && w <= std::f64::consts::PI);
-            assert!(((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9 || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9);
+            assert!(
+                ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
         }
     }
 }

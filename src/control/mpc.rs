@@ -1,0 +1,527 @@
+//! The LTV-MPC controller: per-cycle linearisation, QP assembly, the persistent Clarabel
+//! solver updated in place, receding-horizon application of Δu(t|t) and the failure path
+//! (shifted previous plan, then rate-limited deceleration).
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::time::Duration;
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use nalgebra::Vector3;
+use tracing::warn;
+
+use super::predict::Prediction;
+use super::qp::{CondensedQp, Plan, QpParams, StepData, ws};
+use super::sparse::SparseQp;
+use super::{
+    ControlError, ControlOutput, Controller, InputFault, InputLimits, Linearisation,
+    MAX_TRACKING_ERROR_M, MpcConfig, QpForm, ReferenceWindow, SolveFailure, SolveOutcome,
+    corridor_steps,
+};
+use crate::model::{Pose, VehicleParams, WheelSpeeds, wrap_angle};
+
+/// Clarabel's absolute duality-gap tolerance. With equilibration off, 1e-10 is what makes
+/// the first move exact to ~1e-7 (DESIGN §9, confirmed by `first_move_matches_exact_reference`).
+pub const TOL_GAP_ABS: f64 = 1e-10;
+/// Relative gap tolerance: effectively off, so the absolute test decides (the relative
+/// one is inflated by the dropped constant part of the cost).
+pub const TOL_GAP_REL: f64 = 1e-15;
+
+/// Counters since construction (never reset by [`Controller::reset`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MpcStats {
+    pub cycles: u64,
+    pub solved: u64,
+    pub reduced_accuracy: u64,
+    pub failures: u64,
+    pub invalid_inputs: u64,
+    pub fallbacks: u64,
+    pub exhausted: u64,
+    /// Solver rebuilds after a refused in-place update (or a caught panic).
+    pub rebuilds: u64,
+}
+
+#[derive(Debug, Clone)]
+enum Qp {
+    Condensed(CondensedQp),
+    Sparse(SparseQp),
+}
+
+impl Qp {
+    fn assemble(&mut self, pred: &mut Prediction, d: &StepData) {
+        match self {
+            Qp::Condensed(c) => {
+                pred.compute_theta();
+                pred.compute_free_response(d.x_err, d.u_err_prev);
+                c.assemble(pred, d);
+            }
+            Qp::Sparse(s) => s.assemble(pred, d),
+        }
+    }
+
+    fn data(&self) -> (&Vec<f64>, &Vec<f64>, &Vec<f64>, &Vec<f64>) {
+        match self {
+            Qp::Condensed(c) => (&c.p_nz, &c.q, &c.a_nz, &c.b),
+            Qp::Sparse(s) => (&s.p_nz, &s.q, &s.a_nz, &s.b),
+        }
+    }
+
+    /// The sparse form's Hessian is constant, so it is never re-sent.
+    fn p_changes(&self) -> bool {
+        matches!(self, Qp::Condensed(_))
+    }
+
+    fn matrices(&self) -> (CscMatrix<f64>, CscMatrix<f64>, Vec<SupportedConeT<f64>>) {
+        match self {
+            Qp::Condensed(c) => (c.p_csc(), c.a_csc(), c.cones()),
+            Qp::Sparse(s) => (s.p_csc(), s.a_csc(), s.cones()),
+        }
+    }
+
+    fn decode(&mut self, pred: &Prediction, d: &StepData, x: &[f64], plan: &mut Plan) {
+        match self {
+            Qp::Condensed(c) => c.decode(pred, d, x, plan),
+            Qp::Sparse(s) => s.decode(d, x, plan),
+        }
+    }
+
+    fn all_finite(&self) -> bool {
+        let (p, q, a, b) = self.data();
+        [p, q, a, b].iter().all(|v| v.iter().all(|x| x.is_finite()))
+    }
+}
+
+/// LTV-MPC trajectory tracker (paper Eq. 4–10) on a persistent Clarabel solver.
+pub struct LtvMpc {
+    vehicle: VehicleParams,
+    cfg: MpcConfig,
+    limits: InputLimits,
+    dt_s: f64,
+    form: QpForm,
+    steps: Vec<usize>,
+    pred: Prediction,
+    qp: Qp,
+    settings: DefaultSettings<f64>,
+    solver: Option<DefaultSolver<f64>>,
+    plan: Plan,
+    work: Plan,
+    plan_valid: bool,
+    /// Cycles since `plan` was computed (index of the move the next fallback applies - 1).
+    plan_age: usize,
+    consecutive_failures: u32,
+    last_command: Option<WheelSpeeds>,
+    stats: MpcStats,
+}
+
+impl std::fmt::Debug for LtvMpc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LtvMpc")
+            .field("cfg", &self.cfg)
+            .field("form", &self.form)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Clarabel settings for a control loop: quiet, bounded in iterations and time, and the
+/// "best exact" choices of DESIGN §9 (no equilibration, no iterative refinement, tight
+/// absolute gap). Presolve and zero dropping stay off so in-place updates are accepted.
+pub fn solver_settings(max_iter: u32, time_limit_s: f64) -> DefaultSettings<f64> {
+    DefaultSettings {
+        verbose: false,
+        max_iter,
+        time_limit: time_limit_s,
+        tol_gap_abs: TOL_GAP_ABS,
+        tol_gap_rel: TOL_GAP_REL,
+        equilibrate_enable: false,
+        iterative_refinement_enable: false,
+        presolve_enable: false,
+        input_sparse_dropzeros: false,
+        direct_solve_method: "qdldl".to_string(),
+        ..DefaultSettings::default()
+    }
+}
+
+impl LtvMpc {
+    pub fn new(
+        vehicle: VehicleParams,
+        cfg: &MpcConfig,
+        limits: InputLimits,
+        period: Duration,
+    ) -> Result<Self, ControlError> {
+        vehicle.validate()?;
+        cfg.validate()?;
+        limits.validate()?;
+        let dt_s = period.as_secs_f64();
+        if !(0.001..=60.0).contains(&dt_s) {
+            return Err(ControlError::Period { value_s: dt_s });
+        }
+        let (np, nc) = (cfg.np, cfg.nc);
+        let steps = corridor_steps(np, cfg.corridor_points);
+        let prm = QpParams {
+            np,
+            nc,
+            q: Vector3::from(cfg.q),
+            r: cfg.r,
+            rho: cfg.rho,
+            corridor_m: cfg.corridor_m,
+            slack_max_m: cfg.slack_max_m,
+            limits,
+        };
+        let form = cfg.qp_form.resolve(np);
+        let qp = match form {
+            QpForm::Sparse => Qp::Sparse(SparseQp::new(prm, &steps)),
+            _ => Qp::Condensed(CondensedQp::new(prm, &steps)),
+        };
+        let settings = solver_settings(cfg.max_iter, cfg.time_limit_fraction * dt_s);
+        let mut s = Self {
+            vehicle,
+            cfg: cfg.clone(),
+            limits,
+            dt_s,
+            form,
+            steps,
+            pred: Prediction::new(np, nc),
+            qp,
+            settings,
+            solver: None,
+            plan: Plan::new(np, nc),
+            work: Plan::new(np, nc),
+            plan_valid: false,
+            plan_age: 0,
+            consecutive_failures: 0,
+            last_command: None,
+            stats: MpcStats::default(),
+        };
+        // Set the solver up on a synthetic (standing, heading 0.3 rad) problem so that the
+        // first real cycle is already an in-place update.
+        let poses = vec![Pose::new(0.0, 0.0, 0.3); np + 1];
+        let inputs = vec![WheelSpeeds::ZERO; np + 1];
+        let w = ReferenceWindow {
+            poses: &poses,
+            inputs: &inputs,
+        };
+        s.prepare(&Pose::new(0.0, 0.0, 0.3), WheelSpeeds::ZERO, &w)
+            .map_err(|f| ControlError::Setup {
+                reason: format!("synthetic problem rejected: {f:?}"),
+            })?;
+        let solver = s
+            .build_solver()
+            .map_err(|reason| ControlError::Setup { reason })?;
+        if !solver.is_data_update_allowed() {
+            return Err(ControlError::Setup {
+                reason: "Clarabel refuses in-place data updates with these settings".into(),
+            });
+        }
+        s.solver = Some(solver);
+        Ok(s)
+    }
+
+    pub fn stats(&self) -> MpcStats {
+        self.stats
+    }
+
+    /// The QP form in use (`Auto` resolved).
+    pub fn form(&self) -> QpForm {
+        self.form
+    }
+
+    pub fn config(&self) -> &MpcConfig {
+        &self.cfg
+    }
+
+    /// Horizon steps (1-based) carrying corridor rows.
+    pub fn corridor_steps(&self) -> &[usize] {
+        &self.steps
+    }
+
+    /// The last successful plan, while it may still be used for a fallback.
+    pub fn plan(&self) -> Option<&Plan> {
+        self.plan_valid.then_some(&self.plan)
+    }
+
+    fn build_solver(&self) -> Result<DefaultSolver<f64>, String> {
+        let (p, a, cones) = self.qp.matrices();
+        let (_, q, _, b) = self.qp.data();
+        DefaultSolver::new(&p, q, &a, b, &cones, self.settings.clone()).map_err(|e| e.to_string())
+    }
+
+    fn step_data<'a>(
+        state: &Pose,
+        u_prev: WheelSpeeds,
+        w: &'a ReferenceWindow<'a>,
+    ) -> StepData<'a> {
+        let r0 = w.poses[0];
+        StepData {
+            window: w,
+            x_err: Vector3::new(
+                state.x_m - r0.x_m,
+                state.y_m - r0.y_m,
+                wrap_angle(state.heading_rad - r0.heading_rad),
+            ),
+            u_err_prev: ws(u_prev) - ws(w.inputs[0]),
+        }
+    }
+
+    /// Validates the inputs and assembles this cycle's QP.
+    fn prepare(
+        &mut self,
+        state: &Pose,
+        u_prev: WheelSpeeds,
+        w: &ReferenceWindow,
+    ) -> Result<(), InputFault> {
+        if !state.is_finite() {
+            return Err(InputFault::NonFiniteState);
+        }
+        if !u_prev.is_finite() {
+            return Err(InputFault::NonFinitePreviousInput);
+        }
+        w.check(self.cfg.np)?;
+        let d = Self::step_data(state, u_prev, w);
+        if d.x_err.fixed_rows::<2>(0).norm() > MAX_TRACKING_ERROR_M {
+            return Err(InputFault::StateFarFromReference);
+        }
+        self.pred.linearise(
+            &self.vehicle,
+            self.dt_s,
+            self.cfg.linearisation,
+            self.cfg.feedforward_residual,
+            w,
+        );
+        self.qp.assemble(&mut self.pred, &d);
+        if !self.qp.all_finite() {
+            return Err(InputFault::NonFiniteProblemData);
+        }
+        Ok(())
+    }
+
+    /// Pushes the assembled data into the solver (rebuilding if refused) and solves.
+    fn solve(&mut self) -> Result<(SolverStatus, u32, Duration), SolveFailure> {
+        if let Some(solver) = self.solver.as_mut() {
+            let (p, q, a, b) = self.qp.data();
+            let ok = solver.is_data_update_allowed()
+                && (!self.qp.p_changes() || solver.update_P(p).is_ok())
+                && solver.update_q(q).is_ok()
+                && solver.update_A(a).is_ok()
+                && solver.update_b(b).is_ok();
+            if !ok {
+                warn!("Clarabel refused an in-place data update; rebuilding the solver");
+                self.solver = None;
+                self.stats.rebuilds += 1;
+            }
+        }
+        if self.solver.is_none() {
+            match self.build_solver() {
+                Ok(s) => self.solver = Some(s),
+                Err(reason) => {
+                    warn!(%reason, "Clarabel solver rebuild failed");
+                    return Err(SolveFailure::SetupFailed);
+                }
+            }
+        }
+        let Some(solver) = self.solver.as_mut() else {
+            return Err(SolveFailure::SetupFailed);
+        };
+        if catch_unwind(AssertUnwindSafe(|| solver.solve())).is_err() {
+            warn!("Clarabel panicked; the solver will be rebuilt");
+            self.solver = None;
+            self.stats.rebuilds += 1;
+            return Err(SolveFailure::SolverPanicked);
+        }
+        let time = Duration::try_from_secs_f64(solver.info.solve_time).unwrap_or(Duration::ZERO);
+        Ok((solver.info.status, solver.info.iterations, time))
+    }
+
+    fn failure_output(
+        &mut self,
+        failure: SolveFailure,
+        u_prev: WheelSpeeds,
+        iterations: u32,
+        solver_time: Duration,
+    ) -> ControlOutput {
+        self.stats.failures += 1;
+        self.consecutive_failures = self.consecutive_failures.saturating_add(1);
+        let base = if u_prev.is_finite() {
+            u_prev
+        } else {
+            self.last_command.unwrap_or(WheelSpeeds::ZERO)
+        };
+        let k = self.cfg.max_consecutive_failures;
+        let next = self.plan_age + 1;
+        let out = if self.plan_valid && self.consecutive_failures <= k && next < self.cfg.nc {
+            self.plan_age = next;
+            self.stats.fallbacks += 1;
+            let planned = self.plan.inputs[next];
+            ControlOutput {
+                command: WheelSpeeds::new(
+                    self.limits.clamp(planned.left_rad_s, base.left_rad_s),
+                    self.limits.clamp(planned.right_rad_s, base.right_rad_s),
+                ),
+                outcome: SolveOutcome::Fallback(failure),
+                iterations,
+                solver_time,
+                slack: self.plan.slack_m,
+                consecutive_failures: self.consecutive_failures,
+                predicted: self.plan.predicted[next..].to_vec(),
+            }
+        } else {
+            self.plan_valid = false;
+            self.stats.exhausted += 1;
+            let du = self.limits.du_max_rad_s;
+            let toward_zero = |v: f64| v - v.clamp(-du, du);
+            ControlOutput {
+                command: WheelSpeeds::new(
+                    toward_zero(base.left_rad_s),
+                    toward_zero(base.right_rad_s),
+                ),
+                outcome: SolveOutcome::Exhausted(failure),
+                iterations,
+                solver_time,
+                slack: 0.0,
+                consecutive_failures: self.consecutive_failures,
+                predicted: Vec::new(),
+            }
+        };
+        warn!(
+            ?failure,
+            consecutive = self.consecutive_failures,
+            outcome = ?out.outcome,
+            "MPC cycle without a solution"
+        );
+        self.last_command = Some(out.command);
+        out
+    }
+}
+
+fn failure_of(status: SolverStatus) -> Option<SolveFailure> {
+    Some(match status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => return None,
+        SolverStatus::Unsolved => SolveFailure::Unsolved,
+        SolverStatus::PrimalInfeasible => SolveFailure::PrimalInfeasible,
+        SolverStatus::DualInfeasible => SolveFailure::DualInfeasible,
+        SolverStatus::AlmostPrimalInfeasible => SolveFailure::AlmostPrimalInfeasible,
+        SolverStatus::AlmostDualInfeasible => SolveFailure::AlmostDualInfeasible,
+        SolverStatus::MaxIterations => SolveFailure::MaxIterations,
+        SolverStatus::MaxTime => SolveFailure::MaxTime,
+        SolverStatus::NumericalError => SolveFailure::NumericalError,
+        SolverStatus::InsufficientProgress => SolveFailure::InsufficientProgress,
+        SolverStatus::CallbackTerminated => SolveFailure::CallbackTerminated,
+    })
+}
+
+impl Controller for LtvMpc {
+    fn name(&self) -> &'static str {
+        match self.cfg.linearisation {
+            Linearisation::Ltv => "ltv-mpc",
+            Linearisation::Frozen => "mpc-frozen",
+        }
+    }
+
+    fn step(
+        &mut self,
+        state: &Pose,
+        u_prev: WheelSpeeds,
+        reference: &ReferenceWindow,
+    ) -> ControlOutput {
+        self.stats.cycles += 1;
+        if let Err(fault) = self.prepare(state, u_prev, reference) {
+            self.stats.invalid_inputs += 1;
+            warn!(?fault, "MPC input rejected");
+            return self.failure_output(
+                SolveFailure::InvalidInput(fault),
+                u_prev,
+                0,
+                Duration::ZERO,
+            );
+        }
+        let (status, iterations, solver_time) = match self.solve() {
+            Ok(r) => r,
+            Err(f) => return self.failure_output(f, u_prev, 0, Duration::ZERO),
+        };
+        if let Some(f) = failure_of(status) {
+            return self.failure_output(f, u_prev, iterations, solver_time);
+        }
+        let Some(solver) = self.solver.as_ref() else {
+            return self.failure_output(SolveFailure::SetupFailed, u_prev, iterations, solver_time);
+        };
+        if !solver.solution.x.iter().all(|v| v.is_finite()) {
+            return self.failure_output(
+                SolveFailure::NonFiniteSolution,
+                u_prev,
+                iterations,
+                solver_time,
+            );
+        }
+        let d = Self::step_data(state, u_prev, reference);
+        self.qp
+            .decode(&self.pred, &d, &solver.solution.x, &mut self.work);
+        std::mem::swap(&mut self.plan, &mut self.work);
+        self.plan_valid = true;
+        self.plan_age = 0;
+        self.consecutive_failures = 0;
+        let outcome = if status == SolverStatus::Solved {
+            self.stats.solved += 1;
+            SolveOutcome::Solved
+        } else {
+            self.stats.reduced_accuracy += 1;
+            SolveOutcome::ReducedAccuracy
+        };
+        let u0 = self.plan.inputs[0];
+        // The solver meets the bounds to ~1e-9; clamping makes them exact.
+        let command = WheelSpeeds::new(
+            self.limits.clamp(u0.left_rad_s, u_prev.left_rad_s),
+            self.limits.clamp(u0.right_rad_s, u_prev.right_rad_s),
+        );
+        self.last_command = Some(command);
+        ControlOutput {
+            command,
+            outcome,
+            iterations,
+            solver_time,
+            slack: self.plan.slack_m,
+            consecutive_failures: 0,
+            predicted: self.plan.predicted.clone(),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.plan_valid = false;
+        self.plan_age = 0;
+        self.consecutive_failures = 0;
+        self.last_command = None;
+    }
+}
+
+#[cfg(test)]
+impl LtvMpc {
+    /// Dense (P, q, A, b, n_eq) of the last assembled QP.
+    pub(crate) fn dense_qp(
+        &self,
+    ) -> (
+        nalgebra::DMatrix<f64>,
+        Vec<f64>,
+        nalgebra::DMatrix<f64>,
+        Vec<f64>,
+        usize,
+    ) {
+        match &self.qp {
+            Qp::Condensed(c) => c.dense(),
+            Qp::Sparse(s) => s.dense(),
+        }
+    }
+
+    /// Clarabel's last primal/dual/slack vectors.
+    pub(crate) fn last_solution(&self) -> Option<(Vec<f64>, Vec<f64>, Vec<f64>)> {
+        self.solver.as_ref().map(|s| {
+            (
+                s.solution.x.clone(),
+                s.solution.z.clone(),
+                s.solution.s.clone(),
+            )
+        })
+    }
+}
+
+#[cfg(test)]
+#[path = "mpc_tests.rs"]
+mod tests;

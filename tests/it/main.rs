@@ -1,0 +1,3 @@
+//! The one integration-test binary (ripgrep style): closed-loop behaviour and the CLI.
+mod cli;
+mod closed_loop;
