@@ -2,8 +2,17 @@
 # The whole test suite, as README.md states it: formatting, lints, then every test target.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# The DBC cross-check runs python cantools: a private venv under target/, made once.
+if [ -z "${BENTHIC_PYTHON:-}" ]; then
+  venv=target/py-tools
+  if ! "$venv/bin/python" -c 'import cantools' 2>/dev/null; then
+    python3 -m venv "$venv"
+    "$venv/bin/pip" install -q 'cantools==45.1.0'
+  fi
+  export BENTHIC_PYTHON=$PWD/$venv/bin/python
+fi
 cargo fmt --all -- --check
 cargo clippy --all-targets --release -- -D warnings
 cargo test --release --all-targets
 # Benchmarks compile and run once each (criterion's --test mode: no timing, just a smoke run).
-cargo bench --bench control -- --test
+for b in control sim pipeline; do cargo bench --bench "$b" -- --test; done

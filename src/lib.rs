@@ -6,6 +6,7 @@ pub mod inputs;
 pub mod io;
 pub mod metrics;
 pub mod model;
+pub mod plan;
 pub mod report;
 pub mod route;
 pub mod safety;

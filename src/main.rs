@@ -25,6 +25,39 @@ struct Cli {
 enum Command {
     /// Closed-loop simulation against the truth model (no hardware needed).
     Sim(SimArgs),
+    /// Re-plan a route around the impassable slopes of a bathymetry grid.
+    Plan(PlanArgs),
+}
+
+#[derive(clap::Args)]
+struct PlanArgs {
+    /// Bathymetry grid: ESRI ASCII grid (.asc) or CSV (x_m,y_m,z_m).
+    #[arg(long)]
+    terrain: PathBuf,
+    /// Route file: TOML ([[segment]] …) or CSV (type,length_m,radius_m,angle_deg).
+    #[arg(long, conflicts_with_all = ["area", "scenario"])]
+    route: Option<PathBuf>,
+    /// Use a scenario's route (file or built-in name; default case1 when no route is given).
+    #[arg(long, conflicts_with = "area")]
+    scenario: Option<String>,
+    /// Lawnmower area "x0,y0,width,height" (m; lanes along the width, stacked to the left).
+    #[arg(long)]
+    area: Option<String>,
+    #[arg(long, default_value_t = 20.0)]
+    lane_spacing_m: f64,
+    #[arg(long, default_value_t = 0.0)]
+    lane_heading_deg: f64,
+    #[arg(long, default_value_t = 10.0)]
+    turn_radius_m: f64,
+    /// Cells steeper than this are impassable.
+    #[arg(long, default_value_t = 10.0)]
+    max_slope_deg: f64,
+    /// Clearance margin beyond half the vehicle width.
+    #[arg(long, default_value_t = 0.5)]
+    margin_m: f64,
+    /// Write route.csv, route.geojson and plan.svg here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -73,6 +106,7 @@ fn run() -> Result<()> {
         .init();
     match cli.command {
         Command::Sim(args) => sim(args),
+        Command::Plan(args) => plan(args),
     }
 }
 
@@ -137,6 +171,85 @@ fn sim(args: SimArgs) -> Result<()> {
         if !args.json {
             println!("wrote CSV, summary.json and SVG plots to {}", dir.display());
         }
+    }
+    Ok(())
+}
+
+fn read(path: &std::path::Path, what: &str) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))
+}
+
+fn plan(args: PlanArgs) -> Result<()> {
+    use benthic::route::{avoid::AvoidParams, lawnmower, terrain::TerrainConfig};
+    let origin = args.terrain.display().to_string();
+    let terrain = benthic::plan::terrain_from_str(&read(&args.terrain, "terrain")?, &origin)?;
+    let avoid = AvoidParams {
+        margin_m: args.margin_m,
+        ..AvoidParams::default()
+    };
+    avoid.validate()?;
+    let slope = TerrainConfig {
+        max_slope_deg: args.max_slope_deg,
+    };
+    slope.validate()?;
+    let route = if let Some(p) = &args.route {
+        let text = read(p, "route")?;
+        let origin = p.display().to_string();
+        if origin.to_ascii_lowercase().ends_with(".csv") {
+            lawnmower::route_from_csv_str(&text, &origin, benthic::model::Pose::default())?
+        } else {
+            lawnmower::route_from_toml_str(&text, &origin)?
+        }
+    } else if let Some(area) = &args.area {
+        let v: Vec<f64> = area
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .with_context(|| format!("--area {area:?}: expected x0,y0,width,height in metres"))?;
+        let [x0, y0, w, h] = v[..] else {
+            bail!(
+                "--area {area:?}: expected 4 numbers x0,y0,width,height, got {}",
+                v.len()
+            );
+        };
+        let cfg = lawnmower::LawnmowerConfig {
+            origin_x_m: x0,
+            origin_y_m: y0,
+            width_m: w,
+            height_m: h,
+            lane_spacing_m: args.lane_spacing_m,
+            heading_deg: args.lane_heading_deg,
+            turn_radius_m: args.turn_radius_m,
+        };
+        lawnmower::lawnmower(&cfg, avoid.min_turn_radius_m)?
+    } else {
+        load_scenario(args.scenario.as_deref().unwrap_or("case1"))?.path
+    };
+    let result = benthic::plan::plan_route(&terrain, &route, &slope, &avoid)?;
+    println!(
+        "{} obstacle(s), {} detour(s); route {:.2} m -> {:.2} m; min sampled clearance to inflated obstacles {:.3} m",
+        result.obstacles.len(),
+        result.replan.detours.len(),
+        result.original.length_m(),
+        result.replan.path.length_m(),
+        result.replan.min_clearance_m
+    );
+    for (i, o) in result.obstacles.iter().enumerate() {
+        println!(
+            "  obstacle {i}: centre ({:.2}, {:.2}) m, radius {:.2} m, inflated {:.2} m, {} cells",
+            o.centre_x_m,
+            o.centre_y_m,
+            o.radius_m,
+            o.radius_m + avoid.inflation_m(),
+            o.cells.len()
+        );
+    }
+    if let Some(dir) = &args.out {
+        benthic::plan::write_outputs(dir, &terrain, &result, &slope, &avoid)?;
+        println!(
+            "wrote route.csv, route.geojson and plan.svg to {}",
+            dir.display()
+        );
     }
     Ok(())
 }

@@ -58,6 +58,27 @@ impl TrackingMetrics {
     }
 }
 
+/// Signed distance from the vehicle's rectangular footprint (length × width, centred on the pose)
+/// to the boundary of a circular obstacle: negative means the footprint overlaps it.
+pub fn footprint_clearance(
+    pose: &Pose,
+    length_m: f64,
+    width_m: f64,
+    centre: (f64, f64),
+    radius_m: f64,
+) -> f64 {
+    let (s, c) = pose.heading_rad.sin_cos();
+    let (dx, dy) = (centre.0 - pose.x_m, centre.1 - pose.y_m);
+    let (bx, by) = ((c * dx + s * dy).abs(), (-s * dx + c * dy).abs());
+    let (ox, oy) = (bx - length_m / 2.0, by - width_m / 2.0);
+    let to_rect = if ox <= 0.0 && oy <= 0.0 {
+        ox.max(oy)
+    } else {
+        ox.max(0.0).hypot(oy.max(0.0))
+    };
+    to_rect - radius_m
+}
+
 /// Compute-time statistics of the controller step, seconds.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct TimingStats {
@@ -115,6 +136,23 @@ mod tests {
         assert!((m.lat_rms_m - ((0.16 + 0.01) / 2.0f64).sqrt()).abs() < 1e-12);
         assert!((m.lon_rms_m - (0.09 / 2.0f64).sqrt()).abs() < 1e-12);
         assert!((m.lat_max_m - 0.4).abs() < 1e-12);
+    }
+
+    #[test]
+    fn footprint_clearance_of_known_layouts() {
+        let p = Pose::new(0.0, 0.0, 0.0);
+        // Circle ahead of the 8.8 m × 4.8 m body: 10 − 4.4 − 1.
+        assert!((footprint_clearance(&p, 8.8, 4.8, (10.0, 0.0), 1.0) - 4.6).abs() < 1e-12);
+        // Beside it: 5 − 2.4 − 1.
+        assert!((footprint_clearance(&p, 8.8, 4.8, (0.0, -5.0), 1.0) - 1.6).abs() < 1e-12);
+        // Off a corner: distance to the corner (4.4, 2.4).
+        let d = footprint_clearance(&p, 8.8, 4.8, (7.4, 6.4), 0.0);
+        assert!((d - 5.0).abs() < 1e-12);
+        // Turned 90°: the length now lies along y.
+        let q = Pose::new(0.0, 0.0, std::f64::consts::FRAC_PI_2);
+        assert!((footprint_clearance(&q, 8.8, 4.8, (0.0, 10.0), 1.0) - 4.6).abs() < 1e-9);
+        // Centre inside the body: negative.
+        assert!(footprint_clearance(&p, 8.8, 4.8, (1.0, 0.0), 0.5) < 0.0);
     }
 
     #[test]

@@ -41,6 +41,7 @@ pub fn run_json(r: &RunResult) -> Value {
         "final_mode": r.final_mode.as_str(),
         "solver_fallbacks": r.counters.solver_fallbacks,
         "rejected_outliers": r.counters.rejected_outlier,
+        "min_clearance_m": r.min_clearance_m,
     })
 }
 

@@ -4,7 +4,10 @@
 use crate::control::{InputLimits, MpcConfig};
 use crate::estimate::EstimatorConfig;
 use crate::model::{Pose, VehicleParams};
+use crate::route::obstacle::Obstacle;
 use crate::route::path::{Path, Reference, RouteError, Segment};
+use crate::route::replan::ReplanConfig;
+use crate::route::terrain::TerrainConfig;
 use crate::sim::{SensorConfig, SensorProfileKind, TruthConfig};
 use serde::Deserialize;
 use std::time::Duration;
@@ -14,7 +17,30 @@ use thiserror::Error;
 pub const BUILTIN: &[(&str, &str)] = &[
     ("case1", include_str!("../scenarios/case1.toml")),
     ("two-turn", include_str!("../scenarios/two-turn.toml")),
+    ("case2", include_str!("../scenarios/case2.toml")),
+    ("dead-zone", include_str!("../scenarios/dead-zone.toml")),
 ];
+
+/// Terrain files the built-in scenarios refer to, embedded by file name.
+pub const BUILTIN_TERRAIN: &[(&str, &str)] = &[
+    (
+        "case2-terrain.asc",
+        include_str!("../tests/data/case2-terrain.asc"),
+    ),
+    (
+        "dead-zone-terrain.asc",
+        include_str!("../tests/data/dead-zone-terrain.asc"),
+    ),
+];
+
+/// Looks a terrain file up among the embedded ones by its file name.
+pub fn embedded_terrain(name: &str) -> Option<&'static str> {
+    let file = std::path::Path::new(name).file_name()?.to_str()?;
+    BUILTIN_TERRAIN
+        .iter()
+        .find(|(n, _)| *n == file)
+        .map(|(_, t)| *t)
+}
 
 /// Errors from reading or validating a scenario. `origin` is the file path (or `builtin:NAME`).
 #[derive(Debug, Error)]
@@ -32,6 +58,12 @@ pub enum ScenarioError {
     Section {
         origin: String,
         section: &'static str,
+        message: String,
+    },
+    #[error("{origin}: terrain {file:?}: {message}")]
+    Terrain {
+        origin: String,
+        file: String,
         message: String,
     },
     #[error("unknown built-in scenario {name:?}; available: {available}")]
@@ -79,6 +111,14 @@ struct RawScenario {
     mpc: Option<toml::Table>,
     #[serde(default)]
     estimator: Option<toml::Table>,
+    /// Bathymetry grid (.asc or .csv), relative to the scenario file; impassable slopes in it
+    /// become obstacles the supervisor re-plans around.
+    #[serde(default)]
+    terrain: Option<String>,
+    #[serde(default)]
+    max_slope_deg: Option<f64>,
+    #[serde(default)]
+    replan: Option<toml::Table>,
 }
 
 /// A validated scenario.
@@ -101,11 +141,30 @@ pub struct Scenario {
     pub estimator: EstimatorConfig,
     /// Wheel acceleration limit the MPC must respect (rate bound = this × period).
     pub max_wheel_accel_rad_s2: f64,
+    /// Impassable slopes found in the scenario's terrain (empty without terrain).
+    pub obstacles: Vec<Obstacle>,
+    pub terrain_file: Option<String>,
+    pub replan: ReplanConfig,
 }
 
 impl Scenario {
-    /// Parses and validates scenario TOML; `origin` names the file in every error.
+    /// Parses and validates scenario TOML; `origin` names the file in every error. A terrain
+    /// file can only be one of the embedded ones (see [`Self::from_toml_str_with`]).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        Self::from_toml_str_with(text, origin, &|name| {
+            embedded_terrain(name)
+                .map(str::to_string)
+                .ok_or_else(|| "not an embedded terrain file".to_string())
+        })
+    }
+
+    /// As [`Self::from_toml_str`], reading the terrain file through `read_terrain` (the caller
+    /// resolves it relative to the scenario file).
+    pub fn from_toml_str_with(
+        text: &str,
+        origin: &str,
+        read_terrain: &dyn Fn(&str) -> Result<String, String>,
+    ) -> Result<Self, ScenarioError> {
         let raw: RawScenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
             origin: origin.to_string(),
             message: e.to_string(),
@@ -167,8 +226,35 @@ impl Scenario {
         estimator
             .validate()
             .map_err(|e| section_err(origin, "estimator", e))?;
+        let replan: ReplanConfig = section(origin, "replan", raw.replan)?;
+        replan
+            .validate()
+            .map_err(|e| section_err(origin, "replan", e))?;
+        let slope = TerrainConfig {
+            max_slope_deg: raw.max_slope_deg.unwrap_or(10.0),
+        };
+        slope
+            .validate()
+            .map_err(|e| range("max_slope_deg", e.to_string(), "see message"))?;
+        let obstacles = match &raw.terrain {
+            None => Vec::new(),
+            Some(file) => {
+                let terr = |message: String| ScenarioError::Terrain {
+                    origin: o(),
+                    file: file.clone(),
+                    message,
+                };
+                let text = read_terrain(file).map_err(terr)?;
+                let grid =
+                    crate::plan::terrain_from_str(&text, file).map_err(|e| terr(e.to_string()))?;
+                grid.obstacles(&slope).map_err(|e| terr(e.to_string()))?
+            }
+        };
         Ok(Self {
             origin: origin.to_string(),
+            obstacles,
+            terrain_file: raw.terrain,
+            replan,
             name: raw.name,
             description: raw.description,
             seed: raw.seed,

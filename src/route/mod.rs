@@ -4,4 +4,5 @@ pub mod avoid;
 pub mod lawnmower;
 pub mod obstacle;
 pub mod path;
+pub mod replan;
 pub mod terrain;

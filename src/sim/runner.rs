@@ -4,7 +4,7 @@
 use crate::correction::Calibration;
 use crate::inputs::Stamped;
 use crate::io::clock::Clock;
-use crate::metrics::{Deviation, TimingStats, TrackingMetrics};
+use crate::metrics::{Deviation, TimingStats, TrackingMetrics, footprint_clearance};
 use crate::model::{Pose, WheelSpeeds};
 use crate::safety::Mode;
 use crate::scenario::{Scenario, ScenarioError};
@@ -61,6 +61,9 @@ pub struct RunResult {
     pub counters: InputCounters,
     pub final_mode: Mode,
     pub iterations_median: f64,
+    /// Smallest distance from the vehicle footprint to any obstacle's true boundary over the run
+    /// (every substep); negative means a collision. `None` without obstacles.
+    pub min_clearance_m: Option<f64>,
     #[serde(skip)]
     pub records: Vec<CycleRecord>,
 }
@@ -124,6 +127,7 @@ pub fn run_closed_loop(
     let mut step_times = Vec::with_capacity(scenario.cycles + 1);
     let mut iterations = Vec::with_capacity(scenario.cycles + 1);
     let mut final_mode = Mode::Standby;
+    let mut min_clearance: Option<f64> = None;
     for cycle in 0..=scenario.cycles {
         let t0 = clock.now();
         let out = sup.step(now, &inbox);
@@ -159,6 +163,17 @@ pub fn run_closed_loop(
             plant.step(out.setpoints, dt_s);
             now += SUBSTEP;
             sensors.poll(now, plant.state(), &mut inbox);
+            let p = plant.state().pose;
+            for o in &scenario.obstacles {
+                let c = footprint_clearance(
+                    &p,
+                    scenario.vehicle.length_m,
+                    scenario.vehicle.width_m,
+                    (o.centre_x_m, o.centre_y_m),
+                    o.radius_m,
+                );
+                min_clearance = Some(min_clearance.map_or(c, |m: f64| m.min(c)));
+            }
         }
     }
     // Samples k = 1..=N, as the peers measure: the state the k-th command produced.
@@ -173,6 +188,7 @@ pub fn run_closed_loop(
         counters: sup.counters(),
         final_mode,
         iterations_median: crate::metrics::percentile_sorted(&iterations, 50.0),
+        min_clearance_m: min_clearance,
         records,
     })
 }
