@@ -1,4 +1,5 @@
 //! benthic: pure control core (model, MPC, estimators, correction, routes, supervisor) plus a thin I/O shell.
+pub mod calibrate;
 pub mod control;
 pub mod correction;
 pub mod estimate;

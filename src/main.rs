@@ -1,10 +1,15 @@
 //! The `benthic` command line: parses arguments and hands over to the library; `anyhow` lives only here.
 
 use anyhow::{Context, Result, bail};
+use benthic::calibrate::{
+    CalibrateConfig, CliOptions, DegreeChoice, InputKind, iso_date_from_unix_s, run_cli,
+    write_atomic,
+};
 use benthic::correction::Calibration;
 use benthic::io::clock::MonotonicClock;
 use benthic::report;
 use benthic::scenario::Scenario;
+use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
 use benthic::sim::runner::run_closed_loop;
 use benthic::supervisor::ControllerChoice;
 use clap::{Parser, Subcommand};
@@ -25,6 +30,8 @@ struct Cli {
 enum Command {
     /// Closed-loop simulation against the truth model (no hardware needed).
     Sim(SimArgs),
+    /// Fit new drive-wheel correction polynomials from chassis-test logs (CSV).
+    Calibrate(CalibrateArgs),
 }
 
 #[derive(clap::Args)]
@@ -47,12 +54,71 @@ struct SimArgs {
     /// Override the scenario's seed.
     #[arg(long)]
     seed: Option<u64>,
-    /// Write CSV time series, summary.json and SVG plots here.
+    /// Write CSV time series, summary.json and SVG plots here (with --chassis-test: the log file).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
+    /// Run a chassis test on the scenario's truth model instead and write its CSV log to --out.
+    #[arg(long)]
+    chassis_test: bool,
+    /// Chassis test: number of set speeds (default 8).
+    #[arg(long, requires = "chassis_test")]
+    chassis_levels: Option<usize>,
+    /// Chassis test: hold time of each set speed in s (default 8).
+    #[arg(long, requires = "chassis_test")]
+    chassis_hold_s: Option<f64>,
+    /// Chassis test: σ of the track-speed measurement in m/s (default 0.005).
+    #[arg(long, requires = "chassis_test")]
+    chassis_noise_mps: Option<f64>,
+}
+
+#[derive(clap::Args)]
+struct CalibrateArgs {
+    /// Chassis-test logs: CSV with time_s,track,wheel_speed_rad_s,track_speed_mps, or reduced
+    /// points track,wheel_speed_rad_s,track_speed_mps.
+    #[arg(required = true)]
+    logs: Vec<PathBuf>,
+    /// Polynomial degree, or auto (leave-one-out cross-validation).
+    #[arg(long, default_value = "auto")]
+    degree: DegreeChoice,
+    /// Highest degree auto considers (default 5).
+    #[arg(long)]
+    max_degree: Option<usize>,
+    /// Huber IRLS instead of plain least squares (resists outlier points).
+    #[arg(long)]
+    robust: bool,
+    /// Read every file as a reduced table of points (one steady point per row).
+    #[arg(long)]
+    points: bool,
+    /// Write the calibration TOML here (e.g. calibration/NAME.toml).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Draw points, fit, nominal r·ω and residuals per track to this SVG.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+    /// Print one JSON object instead of the text report.
+    #[arg(long)]
+    json: bool,
+    /// Calibration name (default: the stem of --out).
+    #[arg(long)]
+    name: Option<String>,
+    /// Date written into the file, YYYY-MM-DD (default: today, UTC).
+    #[arg(long)]
+    date: Option<String>,
+    /// Steady segment: wheel speed within ± this many rad/s (default 0.05).
+    #[arg(long)]
+    steady_tol_rad_s: Option<f64>,
+    /// Steady segment: shortest averaged duration in s (default 2).
+    #[arg(long)]
+    min_hold_s: Option<f64>,
+    /// Steady segment: settling time dropped at its start in s (default 1).
+    #[arg(long)]
+    settle_s: Option<f64>,
+    /// Wheel radius r of the slip ratio i = (v - r·ω)/v, m (default 0.3).
+    #[arg(long)]
+    wheel_radius_m: Option<f64>,
 }
 
 fn main() {
@@ -72,8 +138,90 @@ fn run() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     match cli.command {
+        Command::Sim(args) if args.chassis_test => chassis(args),
         Command::Sim(args) => sim(args),
+        Command::Calibrate(args) => calibrate(args),
     }
+}
+
+/// Today's date (UTC) from the system clock: the only clock `calibrate` reads, at the edge.
+fn today() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    iso_date_from_unix_s(secs)
+}
+
+fn calibrate(args: CalibrateArgs) -> Result<()> {
+    let mut config = CalibrateConfig::default();
+    config.fit.degree = args.degree;
+    config.fit.robust = args.robust;
+    if let Some(m) = args.max_degree {
+        config.fit.max_degree = m;
+    }
+    let s = &mut config.steady;
+    if let Some(v) = args.steady_tol_rad_s {
+        s.tolerance_rad_s = v;
+    }
+    if let Some(v) = args.min_hold_s {
+        s.min_duration_s = v;
+    }
+    if let Some(v) = args.settle_s {
+        s.settle_s = v;
+    }
+    if let Some(v) = args.wheel_radius_m {
+        config.wheel_radius_m = v;
+    }
+    let opts = CliOptions {
+        logs: args.logs,
+        kind: if args.points {
+            InputKind::Points
+        } else {
+            InputKind::Auto
+        },
+        config,
+        out: args.out,
+        plot: args.plot,
+        json: args.json,
+        name: args.name,
+        date: args.date.unwrap_or_else(today),
+        tool_version: format!("benthic {}", env!("CARGO_PKG_VERSION")),
+    };
+    let out = run_cli(&opts)?;
+    print!("{}", out.stdout);
+    Ok(())
+}
+
+fn chassis(args: SimArgs) -> Result<()> {
+    let Some(out) = &args.out else {
+        bail!("--chassis-test needs --out FILE.csv");
+    };
+    let mut scenario = load_scenario(&args.scenario)?;
+    if let Some(seed) = args.seed {
+        scenario.seed = seed;
+    }
+    let mut cfg = ChassisTestConfig::default();
+    if let Some(n) = args.chassis_levels {
+        cfg.levels = n;
+    }
+    if let Some(h) = args.chassis_hold_s {
+        cfg.hold_s = h;
+    }
+    if let Some(s) = args.chassis_noise_mps {
+        cfg.track_speed_noise_mps = s;
+    }
+    let rows = chassis_test(&cfg, scenario.vehicle, &scenario.truth, scenario.seed)?;
+    write_atomic(out, to_csv(&rows).as_bytes())?;
+    println!(
+        "wrote chassis test of scenario {} (seed {}, {} set speeds, {} s holds): {} rows to {}",
+        scenario.name,
+        scenario.seed,
+        cfg.levels,
+        cfg.hold_s,
+        rows.len(),
+        out.display()
+    );
+    Ok(())
 }
 
 fn load_scenario(spec: &str) -> Result<Scenario> {

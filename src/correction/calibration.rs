@@ -29,6 +29,29 @@ pub struct FitInfo {
     pub max_residual_mps: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub r_squared: Option<f64>,
+    /// How the coefficients were estimated (absent: not recorded, e.g. the paper's fit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub method: Option<FitMethod>,
+}
+
+/// Estimator behind a fit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FitMethod {
+    /// Ordinary least squares, Eq. (22).
+    LeastSquares,
+    /// Huber M-estimate by iteratively reweighted least squares (outlier-resistant).
+    Huber,
+}
+
+/// One chassis-test log a calibration was fitted from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceLog {
+    /// File name (or path) as given to the tool.
+    pub file: String,
+    /// SHA-256 of the file's bytes, lowercase hex.
+    pub sha256: String,
 }
 
 impl FitInfo {
@@ -39,6 +62,7 @@ impl FitInfo {
             rms_residual_mps: Some(fit.rms_residual_mps),
             max_residual_mps: Some(fit.max_residual_mps),
             r_squared: fit.r_squared,
+            method: None,
         }
     }
 }
@@ -52,8 +76,10 @@ pub struct CalibrationMeta {
     pub date: Option<String>,
     /// Version of the tool that wrote the file.
     pub tool_version: Option<String>,
-    /// SHA-256 (lowercase hex) of the chassis-test log the fit was made from.
+    /// SHA-256 (lowercase hex) of the chassis-test log the fit was made from (single-log fits).
     pub source_log_sha256: Option<String>,
+    /// Every log the fit was made from, with its SHA-256 (`[[source_logs]]`; empty: not recorded).
+    pub source_logs: Vec<SourceLog>,
     pub notes: Option<String>,
     pub left_fit: Option<FitInfo>,
     pub right_fit: Option<FitInfo>,
@@ -90,6 +116,8 @@ struct CalibrationFile {
     source_log_sha256: Option<String>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     notes: Option<String>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    source_logs: Vec<SourceLog>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     left: Option<TrackFile>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -170,6 +198,7 @@ impl Calibration {
                 date: file.date,
                 tool_version: file.tool_version,
                 source_log_sha256: file.source_log_sha256,
+                source_logs: file.source_logs,
                 notes: file.notes,
                 left_fit,
                 right_fit,
@@ -224,7 +253,7 @@ impl Calibration {
             ));
         }
         if let Some(h) = &m.source_log_sha256
-            && !(h.len() == 64 && h.chars().all(|c| matches!(c, '0'..='9' | 'a'..='f')))
+            && !is_sha256_hex(h)
         {
             return Err(invalid(
                 origin,
@@ -232,6 +261,24 @@ impl Calibration {
                 &format!("{h:?}"),
                 "64 lowercase hexadecimal digits",
             ));
+        }
+        for (i, log) in m.source_logs.iter().enumerate() {
+            if log.file.trim().is_empty() {
+                return Err(invalid(
+                    origin,
+                    &format!("source_logs[{i}].file"),
+                    "\"\"",
+                    "the log's file name",
+                ));
+            }
+            if !is_sha256_hex(&log.sha256) {
+                return Err(invalid(
+                    origin,
+                    &format!("source_logs[{i}].sha256"),
+                    &format!("{:?}", log.sha256),
+                    "64 lowercase hexadecimal digits",
+                ));
+            }
         }
         for (side, curve, fit) in [
             ("left", &self.left, &m.left_fit),
@@ -267,6 +314,7 @@ impl Calibration {
             tool_version: self.meta.tool_version.clone(),
             source_log_sha256: self.meta.source_log_sha256.clone(),
             notes: self.meta.notes.clone(),
+            source_logs: self.meta.source_logs.clone(),
             left: Some(track(&self.left, &self.meta.left_fit)),
             right: Some(track(&self.right, &self.meta.right_fit)),
         };
@@ -311,6 +359,7 @@ impl Calibration {
             rms_residual_mps: None,
             max_residual_mps: None,
             r_squared: None,
+            method: None,
         });
         Self {
             name: "paper-2024".to_string(),
@@ -489,6 +538,10 @@ fn validate_fit_info(
         ));
     }
     Ok(())
+}
+
+fn is_sha256_hex(h: &str) -> bool {
+    h.len() == 64 && h.chars().all(|c| matches!(c, '0'..='9' | 'a'..='f'))
 }
 
 fn is_iso_date(s: &str) -> bool {

@@ -360,3 +360,38 @@ fn fit_info_from_fit_and_curve_from_fit() {
         assert!((a - b).abs() < 1e-9);
     }
 }
+
+#[test]
+fn source_logs_and_fit_method_round_trip_and_are_validated() {
+    let mut c = Calibration::paper_2024();
+    c.meta.source_logs = vec![
+        SourceLog {
+            file: "a.csv".to_string(),
+            sha256: "0f".repeat(32),
+        },
+        SourceLog {
+            file: "b.csv".to_string(),
+            sha256: "a1".repeat(32),
+        },
+    ];
+    if let Some(f) = c.meta.left_fit.as_mut() {
+        f.method = Some(FitMethod::Huber);
+    }
+    let text = c.to_toml_string();
+    assert!(text.contains("[[source_logs]]"), "{text}");
+    assert!(text.contains("method = \"huber\""), "{text}");
+    match Calibration::from_toml_str(&text, "<round trip>") {
+        Ok(back) => assert_eq!(back, c, "\n{text}"),
+        Err(e) => panic!("{e}\n{text}"),
+    }
+    let bad = text.replace(&"a1".repeat(32), "A1");
+    assert_mentions(
+        &error_of(&bad),
+        &[
+            "source_logs[1].sha256 = \"A1\"",
+            "64 lowercase hexadecimal digits",
+        ],
+    );
+    let bad = text.replace("method = \"huber\"", "method = \"l1\"");
+    assert_mentions(&error_of(&bad), &["line", "unknown variant `l1`"]);
+}

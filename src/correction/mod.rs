@@ -15,7 +15,7 @@ use std::fmt;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-pub use calibration::{Calibration, CalibrationMeta, FitInfo, SCHEMA};
+pub use calibration::{Calibration, CalibrationMeta, FitInfo, FitMethod, SCHEMA, SourceLog};
 pub use curve::{Corrected, CorrectionFlag, CurveBranch, TrackCurve};
 pub use fit::{MAX_FIT_DEGREE, PolyFit, fit_polynomial};
 pub use poly::{Turn, TurnKind};

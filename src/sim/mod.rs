@@ -9,6 +9,7 @@
 //! (the run seed with a per-effect ChaCha stream number), so switching one effect off never changes the draws of another.
 
 pub mod actuator;
+pub mod chassis;
 pub mod current;
 pub mod plant;
 pub mod runner;
@@ -17,6 +18,7 @@ pub mod sensors;
 pub mod sinkage;
 pub mod truth;
 
+pub use chassis::{ChassisRow, ChassisTestConfig, chassis_test};
 pub use plant::{NominalTrack, Plant, PlantFaults, PlantState, TrackResponse, WheelAngles};
 pub use sensor_config::{
     AttitudeConfig, EncoderConfig, InsPositionConfig, SensorConfig, SensorProfileKind, UsblConfig,
@@ -59,6 +61,8 @@ pub(crate) enum Stream {
     Attitude = 18,
     InsPosition = 19,
     Usbl = 20,
+    ChassisLeft = 32,
+    ChassisRight = 33,
 }
 
 /// The generator of `stream` for a run seeded with `seed`.

@@ -163,8 +163,10 @@ impl Default for CurrentConfig {
 impl TruthConfig {
     /// Every effect switched off: with [`super::NominalTrack`] the plant is the nominal model.
     pub fn all_off() -> Self {
-        let mut c = Self::default();
-        c.speed_curve = SpeedCurve::Nominal;
+        let mut c = Self {
+            speed_curve: SpeedCurve::Nominal,
+            ..Self::default()
+        };
         c.actuator.enabled = false;
         c.track_factor.enabled = false;
         c.sinkage.enabled = false;

@@ -1,3 +1,4 @@
 //! The one integration-test binary (ripgrep style): closed-loop behaviour and the CLI.
+mod calibrate;
 mod cli;
 mod closed_loop;
