@@ -23,13 +23,15 @@ pub enum QpForm {
     /// Sparse: predicted error states, input deviations and M are all variables, the
     /// linearised dynamics are equality rows; banded KKT, cost linear in Np.
     Sparse,
-    /// Pick by horizon from the measurements in `benches/control.rs`: condensed while
-    /// `np <= AUTO_CONDENSED_MAX_NP`, sparse above.
+    /// Pick by horizon from measurements on this 2-core machine: condensed while
+    /// `np <= AUTO_CONDENSED_MAX_NP`, sparse above (median step, lean corridor, release:
+    /// condensed/sparse 108/203 µs at (10,5), 292/348 at (20,10), 391/419 at (25,12),
+    /// 565/509 at (30,15), 950/657 at (40,20)).
     Auto,
 }
 
 /// Largest prediction horizon for which [`QpForm::Auto`] chooses the condensed form.
-pub const AUTO_CONDENSED_MAX_NP: usize = 12;
+pub const AUTO_CONDENSED_MAX_NP: usize = 25;
 
 impl QpForm {
     /// The concrete form used for a horizon (resolves `Auto`).
@@ -64,6 +66,13 @@ pub struct MpcConfig {
     /// Weight ρ on the corridor slack M (m⁻²). 1000 makes a 0.1 m excursion cost as much
     /// as a 1 m tracking error held over the horizon: the corridor is soft but stiff.
     pub rho: f64,
+    /// Linear weight w on the slack (cost ρM² + wM). With w = 0 the bound M ≥ 0 is
+    /// degenerate whenever the corridor is inactive (zero gradient and zero multiplier
+    /// at M = 0) and Clarabel needs ~15 iterations to close the gap; w = 10 makes the
+    /// bound strictly active and cuts that to ~8–10 at the same tolerances and first-move
+    /// accuracy (measured: 15.0 → 8.3 iterations at (10,5), 14.4 → 9.7 at (20,10)). It
+    /// also makes the penalty exact for violations below w/2ρ = 5 mm.
+    pub slack_linear_weight: f64,
     /// Lateral corridor half-width e_max (m): the paper's 0.6 m deviation requirement.
     pub corridor_m: f64,
     /// Upper bound on the slack M (m). Finite so Clarabel's presolve never drops the row
@@ -72,9 +81,12 @@ pub struct MpcConfig {
     /// Number of horizon steps that carry corridor rows (0 disables the corridor). The
     /// steps are spread evenly over 2..=Np and always include Np (see `corridor_steps`);
     /// step 1 is never used because e_lat(t+1) does not depend on the decision (B_k moves
-    /// the vehicle along the reference heading). Each step adds two dense rows, which
-    /// cost ~7 µs per step at (10,5) in the condensed form, so a lean corridor is what
-    /// brings a step under the 200 µs budget; `np` means every step 2..=Np.
+    /// the vehicle along the reference heading); `np - 1` means every step 2..=Np.
+    /// Each point adds two dense rows to the condensed QP: at (10,5) a step costs
+    /// 95 µs without corridor, 114 µs with 3 points, 183 µs with all 9 (criterion
+    /// medians). In closed loop from offsets that make the corridor bind, 3 points give
+    /// the same driven deviation as all 9 to 0.1 mm (`lean_corridor_effect_is_small`):
+    /// the corridor is slack-softened and the unchecked steps lie between checked ones.
     pub corridor_points: usize,
     /// Where A_k, B_k are evaluated.
     pub linearisation: Linearisation,
@@ -102,6 +114,7 @@ impl Default for MpcConfig {
             q: [10.0, 10.0, 5.0],
             r: 0.1,
             rho: 1000.0,
+            slack_linear_weight: 10.0,
             corridor_m: 0.6,
             slack_max_m: 10.0,
             corridor_points: 3,
@@ -161,6 +174,13 @@ impl MpcConfig {
         }
         range("mpc.r", self.r, 1e-9, 1e6, "1e-9..=1e6")?;
         range("mpc.rho", self.rho, 1e-6, 1e9, "1e-6..=1e9")?;
+        range(
+            "mpc.slack_linear_weight",
+            self.slack_linear_weight,
+            0.0,
+            1e6,
+            "0..=1e6",
+        )?;
         range(
             "mpc.corridor_m",
             self.corridor_m,

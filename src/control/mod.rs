@@ -16,6 +16,8 @@ pub mod predict;
 pub mod qp;
 pub mod refgen;
 pub mod sparse;
+#[cfg(test)]
+mod testref;
 
 use std::time::Duration;
 

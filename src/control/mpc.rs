@@ -20,8 +20,9 @@ use super::{
 };
 use crate::model::{Pose, VehicleParams, WheelSpeeds, wrap_angle};
 
-/// Clarabel's absolute duality-gap tolerance. With equilibration off, 1e-10 is what makes
-/// the first move exact to ~1e-7 (DESIGN §9, confirmed by `first_move_matches_exact_reference`).
+/// Clarabel's absolute duality-gap tolerance. With equilibration off, 1e-10 keeps the first
+/// move within ~2e-9 of the exact optimum here (`first_move_matches_exact_reference`);
+/// 1e-9 saves one iteration but reaches 1.3e-7 at (20,10), 1e-8 fails (2.4e-6).
 pub const TOL_GAP_ABS: f64 = 1e-10;
 /// Relative gap tolerance: effectively off, so the absolute test decides (the relative
 /// one is inflated by the dropped constant part of the cost).
@@ -164,6 +165,7 @@ impl LtvMpc {
             q: Vector3::from(cfg.q),
             r: cfg.r,
             rho: cfg.rho,
+            slack_linear: cfg.slack_linear_weight,
             corridor_m: cfg.corridor_m,
             slack_max_m: cfg.slack_max_m,
             limits,
@@ -322,6 +324,13 @@ impl LtvMpc {
         let Some(solver) = self.solver.as_mut() else {
             return Err(SolveFailure::SetupFailed);
         };
+        // Clarabel's solve_time sums all its root timers: the one-off "setup" and a
+        // "post-process" timer that is never reset would otherwise be counted in every
+        // cycle (setup alone is ~100 µs at (10,5)).
+        if let Some(t) = solver.timers.as_mut() {
+            t.reset_timer("setup");
+            t.reset_timer("post-process");
+        }
         if catch_unwind(AssertUnwindSafe(|| solver.solve())).is_err() {
             warn!("Clarabel panicked; the solver will be rebuilt");
             self.solver = None;

@@ -3,15 +3,16 @@
 
 use super::*;
 use crate::control::refgen::EulerReference;
-use nalgebra::{DMatrix, DVector};
+use crate::control::testref::exact_solution;
 use proptest::prelude::*;
 
 fn vehicle() -> VehicleParams {
     VehicleParams::default()
 }
 
-fn limits(dt_s: f64) -> InputLimits {
-    InputLimits::symmetric(5.0, 0.5, dt_s)
+/// The peers' limits: |ω| ≤ 5 rad/s (1.5 m/s), |Δω| ≤ 0.5 rad/s per control step at any T.
+fn limits(_dt_s: f64) -> InputLimits {
+    InputLimits::symmetric(5.0, 0.5, 1.0)
 }
 
 fn cfg(np: usize, nc: usize, form: QpForm) -> MpcConfig {
@@ -27,117 +28,6 @@ fn cfg(np: usize, nc: usize, form: QpForm) -> MpcConfig {
 
 fn mpc(c: &MpcConfig, dt_s: f64) -> LtvMpc {
     LtvMpc::new(vehicle(), c, limits(dt_s), Duration::from_secs_f64(dt_s)).unwrap()
-}
-
-/// Exact solution of the last QP: Clarabel's active set (z_i > s_i) polished by a dense
-/// KKT solve. Certified by feasibility plus Clarabel's multipliers (≥ 0, on active rows
-/// only): the stationarity residual r bounds the error by ‖r‖/λ_min(P), asserted < 1e-8.
-/// (Multipliers are not unique when rate and absolute rows are active together.)
-fn exact_solution(m: &LtvMpc) -> Vec<f64> {
-    let (p, q, a, b, n_eq) = m.dense_qp();
-    let (_, z, s) = m.last_solution().unwrap();
-    let n = p.nrows();
-    let active: Vec<usize> = (0..a.nrows())
-        .filter(|&i| i < n_eq || z[i] > s[i])
-        .collect();
-    let na = active.len();
-    let mut k = DMatrix::zeros(n + na, n + na);
-    let mut rhs = DVector::zeros(n + na);
-    k.view_mut((0, 0), (n, n)).copy_from(&p);
-    for (r, &i) in active.iter().enumerate() {
-        for c in 0..n {
-            k[(n + r, c)] = a[(i, c)];
-            k[(c, n + r)] = a[(i, c)];
-        }
-        rhs[n + r] = b[i];
-    }
-    for c in 0..n {
-        rhs[c] = -q[c];
-    }
-    let sol = k.svd(true, true).solve(&rhs, 1e-14).unwrap();
-    let x = DVector::from_iterator(n, sol.rows(0, n).iter().copied());
-    let ax = &a * &x;
-    for i in 0..a.nrows() {
-        if i < n_eq {
-            assert!(
-                (ax[i] - b[i]).abs() <= 1e-9,
-                "reference off equality row {i}"
-            );
-        } else {
-            assert!(
-                ax[i] <= b[i] + 1e-9,
-                "reference infeasible row {i}: {} > {}",
-                ax[i],
-                b[i]
-            );
-        }
-    }
-    // multipliers: λ ≥ 0 on active inequality rows, free on equalities (split ±)
-    let g = -(&p * &x + DVector::from_column_slice(&q));
-    let mut cols = Vec::new();
-    for &i in &active {
-        cols.push(a.row(i).transpose());
-        if i < n_eq {
-            cols.push(-a.row(i).transpose());
-        }
-    }
-    let gm = DMatrix::from_columns(&cols);
-    let lam = nnls(&gm, &g);
-    let r = &gm * &lam - &g;
-    let lmin = p.clone().symmetric_eigen().eigenvalues.min();
-    let bound = r.norm() / lmin;
-    assert!(
-        bound < 1e-8,
-        "reference not certified: |r| = {:e}, lambda_min = {lmin}",
-        r.norm()
-    );
-    x.iter().copied().collect()
-}
-
-/// Lawson–Hanson non-negative least squares: min ‖Gλ − h‖ subject to λ ≥ 0.
-fn nnls(g: &DMatrix<f64>, h: &DVector<f64>) -> DVector<f64> {
-    let n = g.ncols();
-    let mut lam = DVector::zeros(n);
-    let mut set = vec![false; n];
-    for _ in 0..3 * n + 10 {
-        let w = g.transpose() * (h - g * &lam);
-        let Some((j, wj)) = (0..n)
-            .filter(|&j| !set[j])
-            .map(|j| (j, w[j]))
-            .max_by(|a, b| a.1.total_cmp(&b.1))
-        else {
-            break;
-        };
-        if wj <= 1e-13 {
-            break;
-        }
-        set[j] = true;
-        loop {
-            let idx: Vec<usize> = (0..n).filter(|&k| set[k]).collect();
-            let gp = DMatrix::from_columns(&idx.iter().map(|&k| g.column(k)).collect::<Vec<_>>());
-            let sp = gp.svd(true, true).solve(h, 1e-14).unwrap();
-            if sp.iter().all(|&v| v > 0.0) {
-                for (t, &k) in idx.iter().enumerate() {
-                    lam[k] = sp[t];
-                }
-                break;
-            }
-            let mut alpha = f64::INFINITY;
-            for (t, &k) in idx.iter().enumerate() {
-                if sp[t] <= 0.0 {
-                    alpha = alpha.min(lam[k] / (lam[k] - sp[t]));
-                }
-            }
-            for (t, &k) in idx.iter().enumerate() {
-                lam[k] += alpha * (sp[t] - lam[k]);
-                if lam[k] <= 1e-15 {
-                    lam[k] = 0.0;
-                    set[k] = false;
-                }
-            }
-        }
-    }
-    lam
 }
 
 /// Indices of the first move's two components in the decision vector.
@@ -244,7 +134,8 @@ fn check_bounds(form: QpForm, k: usize, dx: f64, dy: f64, dphi: f64, dul: f64, d
         );
     }
     // the applied command is the plan's first move, inside the limits exactly
-    assert!((out.command.left_rad_s - u_prev.left_rad_s).abs() <= lim.du_max_rad_s);
+    assert!((out.command.left_rad_s - u_prev.left_rad_s).abs() <= lim.du_max_rad_s + 1e-12);
+    assert!((out.command.right_rad_s - u_prev.right_rad_s).abs() <= lim.du_max_rad_s + 1e-12);
     assert!((out.command.left_rad_s - plan.inputs[0].left_rad_s).abs() < tol);
     assert!(first_move_error(&m) < 1e-6);
 }
@@ -282,9 +173,11 @@ fn closed_loop_exactness(
     let mut x = Pose::new(-0.3, 0.8, 0.1);
     let mut u = r.inputs_ext[0];
     let (mut worst, mut iters) = (0.0f64, 0.0);
-    let stride = (r.len() - np - 1) / steps;
+    // through the turn entry and into the arc (all of it at T = 1 s)
+    let k_end = (r.len() - np - 1).min((60.0 / dt_s) as usize);
+    let stride = k_end / steps;
     let mut n = 0;
-    for k in 0..r.len() - np - 1 {
+    for k in 0..k_end {
         let w = r.window(k, np).unwrap();
         let out = m.step(&x, u, &w);
         assert!(out.outcome.is_solution(), "k={k} {:?}", out.outcome);
@@ -549,6 +442,14 @@ fn zero_k_exhausts_immediately_and_nan_u_prev_uses_last_command() {
             InputFault::StateFarFromReference
         ))
     );
+    // absurd but finite previous input: rejected or infeasible, never a panic
+    let f = m.step(&w.poses[0], WheelSpeeds::new(1e308, -1e308), &w);
+    assert!(
+        matches!(f.outcome, SolveOutcome::Exhausted(_)),
+        "{:?}",
+        f.outcome
+    );
+    assert!(f.command.is_finite());
     let mut bad_ref = r.poses[5..16].to_vec();
     bad_ref[7].heading_rad = f64::INFINITY;
     let wb = ReferenceWindow {
@@ -564,48 +465,43 @@ fn zero_k_exhausts_immediately_and_nan_u_prev_uses_last_command() {
     );
 }
 
-/// Lean corridor: how far the unchecked steps may leave the corridor, against the full one.
+/// Lean corridor against the full one (every step 2..=Np), in closed loop from offsets
+/// that make the corridor bind, at T = 1 s (10,5) and T = 0.1 s (20,10): the lateral
+/// deviation actually driven differs by millimetres.
 #[test]
 fn lean_corridor_effect_is_small() {
     let v = vehicle();
-    let r = EulerReference::case1(&v, 1.0, 1.0, 12.0);
-    let w = r.window(5, 10).unwrap();
-    let p = w.poses[0];
-    let mut worst_gap = 0.0f64;
-    for (dy, dphi) in [
-        (0.55, 0.15),
-        (0.5, 0.25),
-        (0.7, 0.0),
-        (0.3, 0.35),
-        (-0.55, -0.2),
-    ] {
-        let s = Pose::new(p.x_m, p.y_m + dy, p.heading_rad + dphi);
-        let mut res = Vec::new();
-        for points in [9, 3] {
-            let c = MpcConfig {
-                corridor_points: points,
-                ..cfg(10, 5, QpForm::Condensed)
-            };
-            let mut m = mpc(&c, 1.0);
-            let out = m.step(&s, w.inputs[0], &w);
-            let lat_max = (2..=10)
-                .map(|j| out.predicted[j - 1].along_cross_error(&w.poses[j]).1.abs())
-                .fold(0.0, f64::max);
-            res.push((lat_max, out.slack, out.command));
+    for (np, nc, dt) in [(10, 5, 1.0), (20, 10, 0.1)] {
+        let r = EulerReference::case1(&v, 1.0, dt, 2.0 * np as f64 * dt);
+        for (dy, dphi) in [(0.55, 0.15), (0.9, 0.0), (-0.5, -0.25), (0.3, 0.35)] {
+            let mut res = Vec::new();
+            for points in [np - 1, 3, 0] {
+                let c = MpcConfig {
+                    corridor_points: points,
+                    ..cfg(np, nc, QpForm::Condensed)
+                };
+                let mut m = mpc(&c, dt);
+                let mut x = Pose::new(0.0, dy, dphi);
+                let mut u = r.inputs_ext[0];
+                let (mut lat_max, mut m_max) = (0.0f64, 0.0f64);
+                for k in 0..(15.0 / dt) as usize {
+                    let w = r.window(k, np).unwrap();
+                    let out = m.step(&x, u, &w);
+                    assert!(out.outcome.is_solution());
+                    m_max = m_max.max(out.slack);
+                    u = out.command;
+                    x = v.euler_step(x, u, dt);
+                    lat_max = lat_max.max(x.along_cross_error(&r.poses[k + 1]).1.abs());
+                }
+                res.push((lat_max, m_max));
+            }
+            eprintln!(
+                "({np},{nc}) dy={dy} dphi={dphi}: full corridor max|e_lat| {:.4} (max M {:.4}), lean {:.4} (max M {:.4}), none {:.4}",
+                res[0].0, res[0].1, res[1].0, res[1].1, res[2].0
+            );
+            assert!((res[0].0 - res[1].0).abs() < 0.02, "{res:?}");
         }
-        let (full, lean) = (res[0], res[1]);
-        // violation of the full corridor by the lean plan at unchecked steps
-        let gap = lean.0 - (0.6 + full.1).max(full.0);
-        worst_gap = worst_gap.max(gap);
-        eprintln!(
-            "dy={dy} dphi={dphi}: full max|e|={:.4} M={:.4}; lean max|e|={:.4} M={:.4}; du_left {:.4} vs {:.4}",
-            full.0, full.1, lean.0, lean.1, full.2.left_rad_s, lean.2.left_rad_s
-        );
     }
-    assert!(
-        worst_gap < 0.05,
-        "lean corridor lets the plan exceed by {worst_gap}"
-    );
 }
 
 #[test]

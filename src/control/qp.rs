@@ -80,6 +80,7 @@ pub(crate) struct QpParams {
     pub q: Vector3<f64>,
     pub r: f64,
     pub rho: f64,
+    pub slack_linear: f64,
     pub corridor_m: f64,
     pub slack_max_m: f64,
     pub limits: InputLimits,
@@ -325,7 +326,7 @@ impl CondensedQp {
             }
         }
         self.p_nz[k] = 2.0 * self.prm.rho;
-        self.q[nu] = 0.0;
+        self.q[nu] = self.prm.slack_linear;
 
         // corridor coefficients and offsets
         for (p, &j) in self.steps.iter().enumerate() {

@@ -202,6 +202,8 @@ impl SparseQp {
             let c = self.ucol(0, w);
             self.q[c] = -2.0 * r * d.u_err_prev[w];
         }
+        let mc = self.mcol();
+        self.q[mc] = self.prm.slack_linear;
         let b0: Vector3<f64> = pred.a(0) * d.x_err + pred.residual(0);
         for c in 0..3 {
             self.b[c] = b0[c];

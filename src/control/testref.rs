@@ -1,0 +1,150 @@
+//! Test support: the certified exact solution of the controller's last QP (active-set
+//! polish of Clarabel's answer, certified by feasibility and non-negative multipliers).
+
+use nalgebra::{DMatrix, DVector};
+
+use super::LtvMpc;
+
+/// Exact solution of the last QP: Clarabel's active set (z_i > s_i) polished by a dense
+/// KKT solve. Certified by feasibility plus Clarabel's multipliers (≥ 0, on active rows
+/// only): the stationarity residual r bounds the error by ‖r‖/λ_min(P), asserted < 1e-8.
+/// (Multipliers are not unique when rate and absolute rows are active together.)
+pub(crate) fn exact_solution(m: &LtvMpc) -> Vec<f64> {
+    let (p, q, a, b, n_eq) = m.dense_qp();
+    let (_, z, s) = m.last_solution().unwrap();
+    let n = p.nrows();
+    let active: Vec<usize> = (0..a.nrows())
+        .filter(|&i| i < n_eq || z[i] > s[i])
+        .collect();
+    let na = active.len();
+    let mut k = DMatrix::zeros(n + na, n + na);
+    let mut rhs = DVector::zeros(n + na);
+    k.view_mut((0, 0), (n, n)).copy_from(&p);
+    for (r, &i) in active.iter().enumerate() {
+        for c in 0..n {
+            k[(n + r, c)] = a[(i, c)];
+            k[(c, n + r)] = a[(i, c)];
+        }
+        rhs[n + r] = b[i];
+    }
+    for c in 0..n {
+        rhs[c] = -q[c];
+    }
+    let sol = match k.clone().lu().solve(&rhs) {
+        Some(v) if v.iter().all(|x| x.is_finite()) && (&k * &v - &rhs).norm() < 1e-10 => v,
+        _ => k.svd(true, true).solve(&rhs, 1e-14).unwrap(),
+    };
+    let x = DVector::from_iterator(n, sol.rows(0, n).iter().copied());
+    let ax = &a * &x;
+    for i in 0..a.nrows() {
+        if i < n_eq {
+            assert!(
+                (ax[i] - b[i]).abs() <= 1e-9,
+                "reference off equality row {i}"
+            );
+        } else {
+            assert!(
+                ax[i] <= b[i] + 1e-9,
+                "reference infeasible row {i}: {} > {}",
+                ax[i],
+                b[i]
+            );
+        }
+    }
+    let lmin = p.clone().symmetric_eigen().eigenvalues.min();
+    let g = -(&p * &x + DVector::from_column_slice(&q));
+    let kkt_ok = active
+        .iter()
+        .enumerate()
+        .all(|(r, &i)| i < n_eq || sol[n + r] >= -1e-12);
+    let resid = if kkt_ok {
+        // the KKT multipliers are a certificate: stationarity holds by construction
+        let lam = DVector::from_iterator(na, sol.rows(n, na).iter().copied());
+        let mut r = -g.clone();
+        for (t, &i) in active.iter().enumerate() {
+            r += a.row(i).transpose() * lam[t];
+        }
+        r.norm()
+    } else {
+        // degenerate (rate and absolute rows active together): non-unique multipliers,
+        // find non-negative ones by NNLS on the null space of the equality rows
+        let ineq: Vec<usize> = active.iter().copied().filter(|&i| i >= n_eq).collect();
+        let ai = DMatrix::from_columns(
+            &ineq
+                .iter()
+                .map(|&i| a.row(i).transpose())
+                .collect::<Vec<_>>(),
+        );
+        let (gm, h) = if n_eq > 0 {
+            // projector onto the null space of A_eq (full row rank: the dynamics rows)
+            let aeq = a.rows(0, n_eq).into_owned();
+            let gram = (&aeq * aeq.transpose()).try_inverse().unwrap();
+            let proj = DMatrix::identity(n, n) - aeq.transpose() * gram * &aeq;
+            (&proj * &ai, &proj * &g)
+        } else {
+            (ai, g.clone())
+        };
+        let lam = nnls(&gm, &h);
+        (&gm * &lam - &h).norm()
+    };
+    assert!(
+        resid / lmin < 1e-8,
+        "reference not certified: |r| = {resid:e}, lambda_min = {lmin}"
+    );
+    x.iter().copied().collect()
+}
+
+/// Lawson–Hanson non-negative least squares: min ‖Gλ − h‖ subject to λ ≥ 0 (iteration
+/// caps so a degenerate case fails the certificate instead of hanging).
+fn nnls(g: &DMatrix<f64>, h: &DVector<f64>) -> DVector<f64> {
+    let n = g.ncols();
+    let mut lam = DVector::zeros(n);
+    let mut set = vec![false; n];
+    let mut banned = vec![false; n];
+    for _ in 0..3 * n + 10 {
+        let w = g.transpose() * (h - g * &lam);
+        let Some((j, wj)) = (0..n)
+            .filter(|&j| !set[j] && !banned[j])
+            .map(|j| (j, w[j]))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+        else {
+            break;
+        };
+        if wj <= 1e-14 {
+            break;
+        }
+        set[j] = true;
+        for inner in 0..n + 5 {
+            let idx: Vec<usize> = (0..n).filter(|&k| set[k]).collect();
+            if idx.is_empty() {
+                break;
+            }
+            let gp = DMatrix::from_columns(&idx.iter().map(|&k| g.column(k)).collect::<Vec<_>>());
+            let sp = gp.svd(true, true).solve(h, 1e-14).unwrap();
+            if sp.iter().all(|&v| v > 0.0) {
+                for (t, &k) in idx.iter().enumerate() {
+                    lam[k] = sp[t];
+                }
+                banned.iter_mut().for_each(|b| *b = false);
+                break;
+            }
+            let mut alpha = 1.0f64;
+            for (t, &k) in idx.iter().enumerate() {
+                if sp[t] <= 0.0 && lam[k] - sp[t] > 0.0 {
+                    alpha = alpha.min(lam[k] / (lam[k] - sp[t]));
+                }
+            }
+            for (t, &k) in idx.iter().enumerate() {
+                lam[k] += alpha * (sp[t] - lam[k]);
+                if lam[k] <= 1e-15 {
+                    lam[k] = 0.0;
+                    set[k] = false;
+                    if inner == 0 && k == j {
+                        banned[k] = true;
+                    }
+                }
+            }
+        }
+    }
+    lam
+}
