@@ -59,9 +59,12 @@ struct PlanArgs {
     /// Cells steeper than this are impassable.
     #[arg(long, default_value_t = 10.0)]
     max_slope_deg: f64,
-    /// Clearance margin beyond half the vehicle width.
-    #[arg(long, default_value_t = 0.5)]
+    /// Clearance margin beyond half the vehicle width (covers the tracking-error budget).
+    #[arg(long, default_value_t = 1.0)]
     margin_m: f64,
+    /// Smallest detour arc radius (the vehicle's comfortable turning radius).
+    #[arg(long, default_value_t = 10.0)]
+    min_turn_radius_m: f64,
     /// Write route.csv, route.geojson and plan.svg here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -333,6 +336,7 @@ fn plan(args: PlanArgs) -> Result<()> {
     let terrain = benthic::plan::terrain_from_str(&read(&args.terrain, "terrain")?, &origin)?;
     let avoid = AvoidParams {
         margin_m: args.margin_m,
+        min_turn_radius_m: args.min_turn_radius_m,
         ..AvoidParams::default()
     };
     avoid.validate()?;

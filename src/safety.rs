@@ -39,6 +39,8 @@ pub enum StopReason {
     SolverExhausted,
     /// The pose estimate became non-finite.
     EstimateInvalid,
+    /// An obstacle lies on the route and no detour could be planned around it.
+    RouteBlocked,
 }
 
 /// What the core observed this tick, as far as the mode machine cares.
@@ -48,6 +50,7 @@ pub struct TickEvents {
     pub route_complete: bool,
     pub solver_exhausted: bool,
     pub estimate_invalid: bool,
+    pub route_blocked: bool,
     /// The stop ramp has reached zero setpoints.
     pub at_rest: bool,
 }
@@ -81,6 +84,8 @@ impl ModeMachine {
     pub fn update(&mut self, ev: TickEvents) -> Mode {
         let stop = if ev.estimate_invalid {
             Some(StopReason::EstimateInvalid)
+        } else if ev.route_blocked {
+            Some(StopReason::RouteBlocked)
         } else if ev.solver_exhausted {
             Some(StopReason::SolverExhausted)
         } else if ev.route_complete {

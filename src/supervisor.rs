@@ -12,6 +12,7 @@ use crate::estimate::{
 use crate::inputs::{SensorInput, Stamped, Track};
 use crate::model::{BodyRates, Pose, VehicleParams, WheelSpeeds, wrap_angle};
 use crate::route::path::Reference;
+use crate::route::replan::{ReplanOutcome, Replanner};
 use crate::safety::{Mode, ModeMachine, StopReason, TickEvents};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
@@ -142,6 +143,15 @@ pub struct Supervisor {
     modes: ModeMachine,
     start: Option<Duration>,
     counters: InputCounters,
+    replan: Option<OnlineReplan>,
+}
+
+/// Online re-planning state: the re-planner and what re-sampling its route needs.
+struct OnlineReplan {
+    replanner: Replanner,
+    speed_mps: f64,
+    pad: usize,
+    blocked: bool,
 }
 
 impl Supervisor {
@@ -174,7 +184,55 @@ impl Supervisor {
             modes: ModeMachine::default(),
             start: None,
             counters: InputCounters::default(),
+            replan: None,
         })
+    }
+
+    /// Enables online re-planning: obstacles enter the route as they come within the
+    /// re-planner's look-ahead, and the reference is re-sampled from the new route. Detours only
+    /// change the route beyond the horizon, so the samples already being tracked stay the same.
+    pub fn with_replanner(mut self, replanner: Replanner, speed_mps: f64) -> Self {
+        self.replan = Some(OnlineReplan {
+            replanner,
+            speed_mps,
+            pad: self.reference.len().saturating_sub(self.reference.cycles()),
+            blocked: false,
+        });
+        self
+    }
+
+    /// The route being followed, when re-planning is on.
+    pub fn route(&self) -> Option<&crate::route::path::Path> {
+        self.replan.as_ref().map(|r| r.replanner.path())
+    }
+
+    fn replan_tick(&mut self, pose: &Pose) {
+        let Some(rp) = self.replan.as_mut() else {
+            return;
+        };
+        match rp.replanner.update(pose) {
+            ReplanOutcome::Unchanged => {}
+            ReplanOutcome::Replanned { .. } => {
+                match Reference::sample(
+                    rp.replanner.path(),
+                    &self.cfg.vehicle,
+                    rp.speed_mps,
+                    self.cfg.period.as_secs_f64(),
+                    self.reference.cycles(),
+                    rp.pad.saturating_sub(1),
+                ) {
+                    Ok(r) => self.reference = r,
+                    Err(e) => {
+                        tracing::error!(error = %e, "re-planned route cannot be sampled");
+                        rp.blocked = true;
+                    }
+                }
+            }
+            ReplanOutcome::Refused(e) => {
+                tracing::error!(error = %e, "obstacle ahead and no detour: stopping");
+                rp.blocked = true;
+            }
+        }
     }
 
     pub fn counters(&self) -> InputCounters {
@@ -392,7 +450,11 @@ impl Supervisor {
         let cycle = ((now.saturating_sub(start)).as_secs_f64() / period_s).round() as usize;
         let reference_pose = self.reference.pose(cycle);
 
+        if let Some(p) = pose.filter(|p| p.is_finite()) {
+            self.replan_tick(&p);
+        }
         let mut events = TickEvents {
+            route_blocked: self.replan.as_ref().is_some_and(|r| r.blocked),
             pose_available: pose.is_some(),
             route_complete: cycle >= self.reference.cycles(),
             estimate_invalid: pose.is_some_and(|p| !p.is_finite()),

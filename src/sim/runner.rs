@@ -6,6 +6,7 @@ use crate::inputs::Stamped;
 use crate::io::clock::Clock;
 use crate::metrics::{Deviation, TimingStats, TrackingMetrics, footprint_clearance};
 use crate::model::{Pose, WheelSpeeds};
+use crate::route::replan::Replanner;
 use crate::safety::Mode;
 use crate::scenario::{Scenario, ScenarioError};
 use crate::sim::plant::Plant;
@@ -29,6 +30,8 @@ pub enum RunError {
     Supervisor(#[from] SupervisorError),
     #[error("simulator: {0}")]
     Sim(#[from] SimError),
+    #[error("re-planning: {0}")]
+    Replan(String),
     #[error("control period {period:?} is not a whole number of {SUBSTEP:?} substeps")]
     Period { period: Duration },
 }
@@ -94,6 +97,15 @@ pub fn run_closed_loop(
     };
     let u_r0 = reference.input(0);
     let mut sup = Supervisor::new(cfg, reference, calibration.clone(), u_r0)?;
+    if !scenario.obstacles.is_empty() {
+        let replanner = Replanner::new(
+            scenario.path.clone(),
+            scenario.obstacles.clone(),
+            scenario.replan,
+        )
+        .map_err(|e| RunError::Replan(e.to_string()))?;
+        sup = sup.with_replanner(replanner, scenario.speed_mps);
+    }
     let route_start = scenario.path.start();
     let off = scenario.initial_offset;
     let start = Pose::new(

@@ -2,3 +2,4 @@
 mod calibrate;
 mod cli;
 mod closed_loop;
+mod replan;
