@@ -15,6 +15,6 @@ cargo fmt --all -- --check
 cargo clippy --all-targets --release -- -D warnings
 cargo test --release --all-targets
 # Benchmarks compile and run once each (criterion's --test mode: no timing, just a smoke run).
-for b in control sim pipeline; do cargo bench --bench "$b" -- --test; done
+for b in control sim pipeline nmpc; do cargo bench --bench "$b" -- --test; done
 # Real kernel SocketCAN: natively where the host has vcan, in a user-mode-linux guest otherwise.
 scripts/vcan/test.sh

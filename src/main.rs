@@ -75,7 +75,7 @@ struct SimArgs {
     /// Scenario TOML file, or the name of a built-in (case1, two-turn).
     #[arg(long, default_value = "case1")]
     scenario: String,
-    /// mpc | mpc-kf | mpc-akf | all
+    /// mpc | mpc-kf | mpc-akf | nmpc | nmpc-rti | paper (the first three) | all
     #[arg(long, default_value = "all")]
     controller: String,
     /// Run only without the wheel-speed correction (default: with and without).
@@ -287,9 +287,12 @@ fn sim(args: SimArgs) -> Result<()> {
     };
     let controllers: Vec<ControllerChoice> = match args.controller.as_str() {
         "all" => ControllerChoice::ALL.to_vec(),
+        "paper" => ControllerChoice::PAPER.to_vec(),
         s => match ControllerChoice::parse(s) {
             Some(c) => vec![c],
-            None => bail!("unknown --controller {s:?}; allowed: mpc, mpc-kf, mpc-akf, all"),
+            None => bail!(
+                "unknown --controller {s:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti, all, paper"
+            ),
         },
     };
     let corrections: &[bool] = if args.no_correction {

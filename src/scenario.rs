@@ -1,7 +1,7 @@
 //! Scenario files (TOML): route, speed, period, disturbances, sensor profile, seed, controller tuning;
 //! parsed with `deny_unknown_fields`, then validated into a typed [`Scenario`].
 
-use crate::control::{InputLimits, MpcConfig};
+use crate::control::{InputLimits, MpcConfig, NmpcConfig};
 use crate::estimate::EstimatorConfig;
 use crate::model::{Pose, VehicleParams};
 use crate::route::obstacle::Obstacle;
@@ -111,6 +111,8 @@ struct RawScenario {
     mpc: Option<toml::Table>,
     #[serde(default)]
     estimator: Option<toml::Table>,
+    #[serde(default)]
+    nmpc: Option<toml::Table>,
     /// Bathymetry grid (.asc or .csv), relative to the scenario file; impassable slopes in it
     /// become obstacles the supervisor re-plans around.
     #[serde(default)]
@@ -138,6 +140,7 @@ pub struct Scenario {
     pub sensor_profile: SensorProfileKind,
     pub sensors: SensorConfig,
     pub mpc: MpcConfig,
+    pub nmpc: NmpcConfig,
     pub estimator: EstimatorConfig,
     /// Wheel acceleration limit the MPC must respect (rate bound = this × period).
     pub max_wheel_accel_rad_s2: f64,
@@ -222,6 +225,9 @@ impl Scenario {
         let sensors = sensors_for(origin, raw.sensor_profile, raw.sensors)?;
         let mpc: MpcConfig = section(origin, "mpc", raw.mpc)?;
         mpc.validate().map_err(|e| section_err(origin, "mpc", e))?;
+        let nmpc: NmpcConfig = section(origin, "nmpc", raw.nmpc)?;
+        nmpc.validate()
+            .map_err(|e| section_err(origin, "nmpc", e))?;
         let estimator: EstimatorConfig = section(origin, "estimator", raw.estimator)?;
         estimator
             .validate()
@@ -268,6 +274,7 @@ impl Scenario {
             sensor_profile: raw.sensor_profile,
             sensors,
             mpc,
+            nmpc,
             estimator,
             max_wheel_accel_rad_s2: accel,
         })

@@ -3,7 +3,8 @@
 
 use crate::control::mpc::LtvMpc;
 use crate::control::{
-    ControlError, ControlOutput, Controller, InputLimits, MpcConfig, ReferenceWindow, SolveOutcome,
+    ControlError, ControlOutput, Controller, InputLimits, MpcConfig, Nmpc, NmpcConfig, NmpcRti,
+    ReferenceWindow, SolveOutcome,
 };
 use crate::correction::{Calibration, CorrectionFlag};
 use crate::estimate::{
@@ -31,16 +32,32 @@ pub enum ControllerChoice {
     /// MPC on an adaptive-Kalman-filtered pose.
     #[serde(rename = "mpc-akf")]
     MpcAkf,
+    /// Nonlinear MPC (SQP to convergence) on the raw measurements, the paper's NMPC row.
+    #[serde(rename = "nmpc")]
+    Nmpc,
+    /// Real-time-iteration NMPC: one SQP step per cycle, warm-started by shifting.
+    #[serde(rename = "nmpc-rti")]
+    NmpcRti,
 }
 
 impl ControllerChoice {
-    pub const ALL: [ControllerChoice; 3] = [Self::Mpc, Self::MpcKf, Self::MpcAkf];
+    pub const ALL: [ControllerChoice; 5] = [
+        Self::Mpc,
+        Self::MpcKf,
+        Self::MpcAkf,
+        Self::Nmpc,
+        Self::NmpcRti,
+    ];
+    /// The paper's three LTV-MPC configurations (Table 2).
+    pub const PAPER: [ControllerChoice; 3] = [Self::Mpc, Self::MpcKf, Self::MpcAkf];
 
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Mpc => "mpc",
             Self::MpcKf => "mpc-kf",
             Self::MpcAkf => "mpc-akf",
+            Self::Nmpc => "nmpc",
+            Self::NmpcRti => "nmpc-rti",
         }
     }
 
@@ -50,12 +67,14 @@ impl ControllerChoice {
             Self::Mpc => "MPC",
             Self::MpcKf => "MPC+KF",
             Self::MpcAkf => "MPC+AKF",
+            Self::Nmpc => "NMPC",
+            Self::NmpcRti => "NMPC-RTI",
         }
     }
 
     pub fn estimator(self) -> Option<EstimatorKind> {
         match self {
-            Self::Mpc => None,
+            Self::Mpc | Self::Nmpc | Self::NmpcRti => None,
             Self::MpcKf => Some(EstimatorKind::Kalman),
             Self::MpcAkf => Some(EstimatorKind::Adaptive),
         }
@@ -86,6 +105,7 @@ pub struct SupervisorConfig {
     /// Map MPC wheel speeds through f⁻¹ (and odometry through f); off = nominal r·ω everywhere.
     pub correction: bool,
     pub mpc: MpcConfig,
+    pub nmpc: NmpcConfig,
     pub limits: InputLimits,
     pub estimator: EstimatorConfig,
 }
@@ -129,7 +149,7 @@ struct Latest {
 pub struct Supervisor {
     cfg: SupervisorConfig,
     reference: Reference,
-    mpc: LtvMpc,
+    mpc: Box<dyn Controller + Send>,
     filter: Option<PoseFilter>,
     calibration: Calibration,
     latest: Latest,
@@ -169,7 +189,23 @@ impl Supervisor {
                 need,
             });
         }
-        let mpc = LtvMpc::new(cfg.vehicle, &cfg.mpc, cfg.limits, cfg.period)?;
+        let mpc: Box<dyn Controller + Send> = match cfg.controller {
+            ControllerChoice::Nmpc => Box::new(Nmpc::new(
+                cfg.vehicle,
+                &cfg.mpc,
+                &cfg.nmpc,
+                cfg.limits,
+                cfg.period,
+            )?),
+            ControllerChoice::NmpcRti => Box::new(NmpcRti::new(
+                cfg.vehicle,
+                &cfg.mpc,
+                &cfg.nmpc,
+                cfg.limits,
+                cfg.period,
+            )?),
+            _ => Box::new(LtvMpc::new(cfg.vehicle, &cfg.mpc, cfg.limits, cfg.period)?),
+        };
         Ok(Self {
             cfg,
             reference,
@@ -510,7 +546,7 @@ impl Supervisor {
                 self.mpc
                     .step(pose, self.u_prev, &ReferenceWindow { poses, inputs })
             }
-            None => unreachable_window(&mut self.mpc, pose, self.u_prev),
+            None => unreachable_window(self.mpc.as_mut(), pose, self.u_prev),
         };
         match out.outcome {
             SolveOutcome::Fallback(f) => {
@@ -546,7 +582,7 @@ impl Supervisor {
 
 /// The reference is padded past the route's end and tracking stops at the end, so a short window
 /// means a logic error; answer it like a solver failure instead of panicking.
-fn unreachable_window(mpc: &mut LtvMpc, pose: &Pose, u_prev: WheelSpeeds) -> ControlOutput {
+fn unreachable_window(mpc: &mut dyn Controller, pose: &Pose, u_prev: WheelSpeeds) -> ControlOutput {
     tracing::error!("reference window shorter than the horizon");
     mpc.step(
         pose,

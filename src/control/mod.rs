@@ -12,10 +12,14 @@
 
 pub mod config;
 pub mod mpc;
+pub mod nmpc;
+mod nmpc_qp;
+mod nmpc_support;
 pub mod predict;
 pub mod qp;
 pub mod refgen;
 pub mod sparse;
+mod sqp;
 #[cfg(test)]
 mod testref;
 
@@ -27,6 +31,7 @@ use crate::model::{ModelError, Pose, WheelSpeeds};
 
 pub use config::{InputLimits, Linearisation, MpcConfig, QpForm, corridor_steps};
 pub use mpc::LtvMpc;
+pub use nmpc::{Nmpc, NmpcConfig, NmpcRti, Shooting};
 
 /// A trajectory-tracking controller run once per control period.
 pub trait Controller {

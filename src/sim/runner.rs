@@ -92,6 +92,7 @@ pub fn run_closed_loop(
         controller,
         correction,
         mpc: scenario.mpc.clone(),
+        nmpc: scenario.nmpc.clone(),
         limits: scenario.input_limits(),
         estimator: scenario.estimator,
     };

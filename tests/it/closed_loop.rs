@@ -21,7 +21,7 @@ fn run(s: &Scenario, c: ControllerChoice, correction: bool) -> RunResult {
 #[test]
 fn case1_with_correction_stays_inside_the_corridor_and_without_is_worse() {
     let s = Scenario::builtin("case1").unwrap();
-    for c in ControllerChoice::ALL {
+    for c in ControllerChoice::PAPER {
         let with = run(&s, c, true);
         let without = run(&s, c, false);
         eprintln!(

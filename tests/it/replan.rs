@@ -11,7 +11,7 @@ use std::process::Command;
 fn case2_detour_keeps_every_footprint_clear_and_akf_inside_the_corridor() {
     let s = Scenario::builtin("case2").unwrap();
     assert_eq!(s.obstacles.len(), 1);
-    for c in ControllerChoice::ALL {
+    for c in ControllerChoice::PAPER {
         for correction in [true, false] {
             let r = run_closed_loop(
                 &s,
