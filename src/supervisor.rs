@@ -565,18 +565,7 @@ impl Supervisor {
 
     /// Steps the previous command toward zero by at most the rate limit.
     fn ramp_down(&self) -> WheelSpeeds {
-        let d = self.cfg.limits.du_max_rad_s;
-        let toward = |u: f64| {
-            if u.abs() <= d {
-                0.0
-            } else {
-                u - d * u.signum()
-            }
-        };
-        WheelSpeeds::new(
-            toward(self.u_prev.left_rad_s),
-            toward(self.u_prev.right_rad_s),
-        )
+        self.cfg.limits.decelerate(self.u_prev)
     }
 }
 

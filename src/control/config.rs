@@ -243,6 +243,14 @@ pub struct InputLimits {
 }
 
 impl InputLimits {
+    /// One rate-limited step of both wheels toward standstill: the controlled stop shared by
+    /// the controllers' exhausted path and the supervisor's stop ramp.
+    pub fn decelerate(&self, u: crate::model::WheelSpeeds) -> crate::model::WheelSpeeds {
+        let du = self.du_max_rad_s;
+        let toward_zero = |v: f64| v - v.clamp(-du, du);
+        crate::model::WheelSpeeds::new(toward_zero(u.left_rad_s), toward_zero(u.right_rad_s))
+    }
+
     /// ±v_max/r and a rate of `accel_rad_s2` (rad/s²) over one period of `dt_s`.
     pub fn symmetric(u_max_rad_s: f64, accel_rad_s2: f64, dt_s: f64) -> Self {
         Self {

@@ -263,13 +263,8 @@ impl PlanKeeper {
         } else {
             self.valid = false;
             counts.exhausted += 1;
-            let du = self.limits.du_max_rad_s;
-            let toward_zero = |v: f64| v - v.clamp(-du, du);
             ControlOutput {
-                command: WheelSpeeds::new(
-                    toward_zero(base.left_rad_s),
-                    toward_zero(base.right_rad_s),
-                ),
+                command: self.limits.decelerate(base),
                 outcome: SolveOutcome::Exhausted(failure),
                 iterations,
                 solver_time,
