@@ -12,7 +12,8 @@ if [ -z "${BENTHIC_PYTHON:-}" ]; then
   export BENTHIC_PYTHON=$PWD/$venv/bin/python
 fi
 cargo fmt --all -- --check
-cargo clippy --all-targets --release -- -D warnings
+# The vcan test binary is outside --all-targets (test = false): lint it by name.
+cargo clippy --all-targets --test vcan --release -- -D warnings
 cargo test --release --all-targets
 # Benchmarks compile and run once each (criterion's --test mode: no timing, just a smoke run).
 for b in control sim pipeline nmpc; do cargo bench --bench "$b" -- --test; done

@@ -1,4 +1,6 @@
-//! benthic: pure control core (model, MPC, estimators, correction, routes, supervisor) plus a thin I/O shell.
+//! benthic: pure control core (model, MPC, estimators, correction, routes, supervisor) plus a thin I/O
+//! shell (CAN codec and SocketCAN in `io`, the tokio runtime of `benthic run` and `vehicle-sim` in
+//! `runtime`).
 pub mod calibrate;
 pub mod control;
 pub mod correction;
@@ -10,6 +12,7 @@ pub mod model;
 pub mod plan;
 pub mod report;
 pub mod route;
+pub mod runtime;
 pub mod safety;
 pub mod scenario;
 pub mod sim;

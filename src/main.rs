@@ -8,12 +8,19 @@ use benthic::calibrate::{
 use benthic::correction::Calibration;
 use benthic::io::clock::MonotonicClock;
 use benthic::report;
+use benthic::runtime::mission::{Mission, StartMode};
+use benthic::runtime::simulate::SimulateConfig;
+use benthic::runtime::supervise::RunConfig;
+use benthic::runtime::vehicle::VehicleConfig;
+use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor, run_vehicle};
+use benthic::safety::{SafetyConfig, StartPolicy};
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
 use benthic::sim::runner::run_closed_loop;
 use benthic::supervisor::ControllerChoice;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -34,6 +41,74 @@ enum Command {
     Plan(PlanArgs),
     /// Fit new drive-wheel correction polynomials from chassis-test logs (CSV).
     Calibrate(CalibrateArgs),
+    /// The supervisor on a SocketCAN interface (the vehicle computer's job); prints a JSON
+    /// summary when it ends (SIGINT/SIGTERM, --exit-on-done, --max-duration-s).
+    Run(RunArgs),
+    /// The truth-model vehicle as a CAN node speaking the DBC, for closed loops over vcan;
+    /// prints a JSON summary with the true deviation when it ends.
+    VehicleSim(VehicleSimArgs),
+}
+
+/// Options `run` and `vehicle-sim` share (both must agree on the mission).
+#[derive(clap::Args)]
+struct MissionArgs {
+    /// CAN interface, e.g. can0 or vcan0.
+    #[arg(long)]
+    iface: String,
+    /// Scenario TOML file, or the name of a built-in scenario (as for `sim`).
+    #[arg(long, default_value = "case1")]
+    scenario: String,
+    /// Control period in ms (default: the scenario's period_s; an override resamples the route).
+    #[arg(long)]
+    period_ms: Option<u64>,
+    /// Run K times faster than real time (tests); both processes need the same K.
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
+    /// flying: already driving at the reference speed at cycle 0 (as `benthic sim`); rest.
+    #[arg(long, default_value = "flying")]
+    start: String,
+    /// Calibration TOML the controller uses (default: the embedded paper-2024 calibration).
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// Without the wheel-speed correction.
+    #[arg(long)]
+    no_correction: bool,
+    /// Override the scenario's seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// End after this much (scaled) time, in seconds.
+    #[arg(long)]
+    max_duration_s: Option<f64>,
+    /// End when the supervisor reports Done.
+    #[arg(long)]
+    exit_on_done: bool,
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    #[command(flatten)]
+    mission: MissionArgs,
+    /// mpc | mpc-kf | mpc-akf | nmpc | nmpc-rti
+    #[arg(long, default_value = "mpc-kf")]
+    controller: String,
+    /// Safety configuration TOML (timeouts, start policy; see docs/can.md).
+    #[arg(long)]
+    safety: Option<PathBuf>,
+    /// Start tracking without a surface Track command.
+    #[arg(long)]
+    auto_start: bool,
+    /// Surface-link timeout in seconds (0 = not watched).
+    #[arg(long)]
+    link_timeout_s: Option<f64>,
+}
+
+#[derive(clap::Args)]
+struct VehicleSimArgs {
+    #[command(flatten)]
+    mission: MissionArgs,
+    /// Fault injection: stop sending encoder frames this many seconds after the launch.
+    #[arg(long)]
+    silence_encoders_after_s: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -178,6 +253,8 @@ fn run() -> Result<()> {
         Command::Sim(args) => sim(args),
         Command::Plan(args) => plan(args),
         Command::Calibrate(args) => calibrate(args),
+        Command::Run(args) => run_on_can(args),
+        Command::VehicleSim(args) => vehicle_sim(args),
     }
 }
 
@@ -272,19 +349,114 @@ fn load_scenario(spec: &str) -> Result<Scenario> {
     }
 }
 
-fn sim(args: SimArgs) -> Result<()> {
-    let mut scenario = load_scenario(&args.scenario)?;
-    if let Some(seed) = args.seed {
-        scenario.seed = seed;
-    }
-    let calibration = match &args.calibration {
+fn load_calibration(path: Option<&PathBuf>) -> Result<Calibration> {
+    Ok(match path {
         Some(p) => {
             let text = std::fs::read_to_string(p)
                 .with_context(|| format!("cannot read calibration {}", p.display()))?;
             Calibration::from_toml_str(&text, &p.display().to_string())?
         }
         None => Calibration::paper_2024(),
+    })
+}
+
+fn seconds(name: &str, s: f64) -> Result<Duration> {
+    Duration::try_from_secs_f64(s)
+        .map_err(|_| anyhow::anyhow!("{name} = {s} is not a valid duration in seconds"))
+}
+
+fn mission(a: &MissionArgs) -> Result<Mission> {
+    let mut scenario = load_scenario(&a.scenario)?;
+    if let Some(seed) = a.seed {
+        scenario.seed = seed;
+    }
+    let start = StartMode::parse(&a.start)
+        .with_context(|| format!("unknown --start {:?}; allowed: flying, rest", a.start))?;
+    Ok(Mission::new(
+        scenario,
+        a.period_ms.map(Duration::from_millis),
+        start,
+    )?)
+}
+
+fn run_on_can(args: RunArgs) -> Result<()> {
+    let a = &args.mission;
+    let controller = ControllerChoice::parse(&args.controller).with_context(|| {
+        format!(
+            "unknown --controller {:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti",
+            args.controller
+        )
+    })?;
+    let mut safety = match &args.safety {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read safety config {}", p.display()))?;
+            toml::from_str::<SafetyConfig>(&text)
+                .with_context(|| format!("{}: invalid safety config", p.display()))?
+        }
+        None => SafetyConfig::default(),
     };
+    if args.auto_start {
+        safety.start = StartPolicy::Auto;
+    }
+    if let Some(t) = args.link_timeout_s {
+        safety.link_timeout_s = t;
+    }
+    let run = RunConfig {
+        exit_on_done: a.exit_on_done,
+        max_duration: a
+            .max_duration_s
+            .map(|s| seconds("--max-duration-s", s))
+            .transpose()?,
+        ..RunConfig::default()
+    };
+    let summary = run_supervisor(RunOptions {
+        iface: a.iface.clone(),
+        mission: mission(a)?,
+        controller,
+        correction: !a.no_correction,
+        calibration: load_calibration(a.calibration.as_ref())?,
+        safety,
+        time_scale: a.time_scale,
+        run,
+    })?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
+    let a = &args.mission;
+    let summary = run_vehicle(VehicleOptions {
+        iface: a.iface.clone(),
+        mission: mission(a)?,
+        calibration: load_calibration(a.calibration.as_ref())?,
+        correction: !a.no_correction,
+        time_scale: a.time_scale,
+        vehicle: VehicleConfig {
+            silence_encoders_after: args
+                .silence_encoders_after_s
+                .map(|s| seconds("--silence-encoders-after-s", s))
+                .transpose()?,
+            ..VehicleConfig::default()
+        },
+        simulate: SimulateConfig {
+            exit_on_done: a.exit_on_done,
+            max_duration: a
+                .max_duration_s
+                .map(|s| seconds("--max-duration-s", s))
+                .transpose()?,
+        },
+    })?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+fn sim(args: SimArgs) -> Result<()> {
+    let mut scenario = load_scenario(&args.scenario)?;
+    if let Some(seed) = args.seed {
+        scenario.seed = seed;
+    }
+    let calibration = load_calibration(args.calibration.as_ref())?;
     let controllers: Vec<ControllerChoice> = match args.controller.as_str() {
         "all" => ControllerChoice::ALL.to_vec(),
         "paper" => ControllerChoice::PAPER.to_vec(),

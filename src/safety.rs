@@ -1,20 +1,39 @@
-//! Supervisor modes and the fail-safe transitions between them (pure: events in, mode out).
+//! Supervisor modes, safety configuration and the fail-safe transitions between them (pure:
+//! events in, mode out). The watchdog clocks live in the supervisor, which turns ages into the
+//! boolean events this machine consumes.
+//!
+//! Stops come in three strengths, chosen by the [`StopReason`]:
+//! - **ramp**: setpoints step to zero at the MPC's wheel-rate limit (route end, operator hold or
+//!   stop, surface-link loss, position outage, blocked route, solver or estimator failure);
+//! - **fast**: zero within `fast_stop_ticks` (≤ 2) control periods (encoder or INS silence: the
+//!   supervisor is blind, so the rate limit is not worth the distance it costs);
+//! - **immediate**: zero at the next tick, drive disabled (e-stop).
+//!
+//! Surface mode requests are levels (the surface repeats its command every 100 ms): each accepted
+//! command re-applies its request. An e-stop latches until a command with `ClearEStop` (and
+//! `EStop` released) arrives; if one tick carries both an assertion and a clear, the assertion
+//! wins. A latched fault is left only by an explicit `Standby` request, after which tracking needs
+//! a `Track` request (auto-start applies to the first start only).
 
-use serde::Serialize;
+use crate::io::values::{FaultBits, ModeRequest, StatusMode};
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
 /// Operating mode of the supervisor.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
-    /// Waiting for a first pose (heading and position) before tracking can start.
+    /// Not driving: waiting for a first pose and the start condition, or held after a hold stop.
     Standby,
     /// Following the route with the MPC.
     Tracking,
-    /// Controlled stop: setpoints ramp to zero at the wheel acceleration limit.
+    /// Following a re-planned detour (entered by the re-planner; tracked like `Tracking`).
+    Avoiding,
+    /// Controlled stop in progress (ramp, fast or, for the e-stop, none at all).
     Stopping,
-    /// Route finished; vehicle held at zero setpoints.
+    /// Mission ended (route complete or operator stop); vehicle held at zero setpoints.
     Done,
-    /// Stopped because of a fault; latched until the supervisor is reset.
+    /// Stopped because of a fault or an e-stop; latched until reset by command.
     Fault,
 }
 
@@ -23,10 +42,28 @@ impl Mode {
         match self {
             Mode::Standby => "standby",
             Mode::Tracking => "tracking",
+            Mode::Avoiding => "avoiding",
             Mode::Stopping => "stopping",
             Mode::Done => "done",
             Mode::Fault => "fault",
         }
+    }
+
+    /// The value reported in `SupervisorStatus.Mode`.
+    pub fn status(self) -> StatusMode {
+        match self {
+            Mode::Standby => StatusMode::Standby,
+            Mode::Tracking => StatusMode::Tracking,
+            Mode::Avoiding => StatusMode::Avoiding,
+            Mode::Stopping => StatusMode::Stopping,
+            Mode::Done => StatusMode::Done,
+            Mode::Fault => StatusMode::Fault,
+        }
+    }
+
+    /// Tracking a route (the MPC is in charge).
+    pub fn is_driving(self) -> bool {
+        matches!(self, Mode::Tracking | Mode::Avoiding)
     }
 }
 
@@ -41,18 +78,231 @@ pub enum StopReason {
     EstimateInvalid,
     /// An obstacle lies on the route and no detour could be planned around it.
     RouteBlocked,
+    /// A track encoder fell silent beyond `encoder_timeout_s`.
+    EncoderTimeout,
+    /// The INS attitude fell silent beyond `ins_timeout_s`.
+    InsTimeout,
+    /// No position fix for longer than `dead_reckoning_s`.
+    PositionLost,
+    /// No valid surface command for `link_timeout_s`; the current segment was finished first.
+    LinkLost,
+    /// Operator `Hold` (or `Standby`) request while driving.
+    Hold,
+    /// Operator `Stop` request.
+    OperatorStop,
+    EStop,
+}
+
+/// How hard a stop brakes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopKind {
+    Ramp,
+    Fast,
+    Immediate,
+}
+
+impl StopReason {
+    pub fn kind(self) -> StopKind {
+        match self {
+            Self::EncoderTimeout | Self::InsTimeout => StopKind::Fast,
+            Self::EStop => StopKind::Immediate,
+            _ => StopKind::Ramp,
+        }
+    }
+
+    /// The mode a finished stop rests in.
+    pub fn end_mode(self) -> Mode {
+        match self {
+            Self::RouteComplete | Self::OperatorStop => Mode::Done,
+            Self::Hold | Self::LinkLost => Mode::Standby,
+            _ => Mode::Fault,
+        }
+    }
+
+    /// Its bit in `SupervisorStatus.Faults` (none for the ordinary ends of a mission).
+    pub fn fault_bit(self) -> FaultBits {
+        match self {
+            Self::SolverExhausted => FaultBits::SOLVER_FALLBACK,
+            Self::EstimateInvalid => FaultBits::ESTIMATOR_INCONSISTENT,
+            Self::RouteBlocked => FaultBits::ROUTE_BLOCKED,
+            Self::EncoderTimeout => FaultBits::ENCODER_TIMEOUT,
+            Self::InsTimeout => FaultBits::INS_TIMEOUT,
+            Self::PositionLost => FaultBits::POSITION_STALE,
+            Self::LinkLost => FaultBits::COMMAND_TIMEOUT,
+            Self::EStop => FaultBits::ESTOP,
+            Self::RouteComplete | Self::Hold | Self::OperatorStop => FaultBits::NONE,
+        }
+    }
+}
+
+/// When the supervisor leaves the initial Standby.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartPolicy {
+    /// As soon as a pose is available and the sensors are fresh (`benthic sim`, bench tests).
+    Auto,
+    /// Only on a surface `Track` request (the vehicle).
+    Command,
+}
+
+/// Errors in a [`SafetyConfig`].
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SafetyError {
+    #[error("{field} = {value} is out of range; allowed {allowed}")]
+    OutOfRange {
+        field: &'static str,
+        value: f64,
+        allowed: &'static str,
+    },
+}
+
+/// Watchdog timeouts and command handling of the supervisor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    pub start: StartPolicy,
+    /// Silence of either track encoder (50 Hz) that triggers a fast stop: 10 frame periods, so a
+    /// few lost frames never stop the vehicle but a dead sensor does within 0.2 s.
+    pub encoder_timeout_s: f64,
+    /// Silence of the INS attitude (50 Hz) that triggers a fast stop.
+    pub ins_timeout_s: f64,
+    /// How long the estimator may dead-reckon without any position fix (INS or USBL) before a
+    /// ramp stop. 30 s at 1 m/s is ~0.3 m of odometry drift at 1 %, inside the 0.6 m corridor;
+    /// it also spans several missed 6 s USBL fixes.
+    pub dead_reckoning_s: f64,
+    /// Surface-link loss (no accepted command) after which the current route segment is
+    /// finished and the vehicle holds. Acoustic links drop out for tens of seconds, hence
+    /// minutes. 0 disables the watchdog (runs without a surface, e.g. `benthic sim`).
+    pub link_timeout_s: f64,
+    /// Commands older than this at the tick that would apply them are rejected as stale.
+    pub command_max_age_s: f64,
+    /// Control periods over which a fast stop reaches zero (1 or 2).
+    pub fast_stop_ticks: u32,
+    /// Rolling-counter step accepted on surface commands (1 = no lost frame tolerated).
+    pub counter_max_delta: u8,
+}
+
+impl Default for SafetyConfig {
+    /// The vehicle's defaults: start on command, surface link watched.
+    fn default() -> Self {
+        Self {
+            start: StartPolicy::Command,
+            encoder_timeout_s: 0.2,
+            ins_timeout_s: 0.2,
+            dead_reckoning_s: 30.0,
+            link_timeout_s: 300.0,
+            command_max_age_s: 2.0,
+            fast_stop_ticks: 2,
+            counter_max_delta: 2,
+        }
+    }
+}
+
+impl SafetyConfig {
+    /// No surface: auto-start and no link watchdog; everything else as the vehicle. This is
+    /// what [`crate::supervisor::Supervisor::new`] uses, so `benthic sim` needs no commands.
+    pub fn unattended() -> Self {
+        Self {
+            start: StartPolicy::Auto,
+            link_timeout_s: 0.0,
+            ..Self::default()
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), SafetyError> {
+        let check = |field, value: f64, lo: f64, hi: f64, allowed| {
+            if value.is_finite() && (lo..=hi).contains(&value) {
+                Ok(())
+            } else {
+                Err(SafetyError::OutOfRange {
+                    field,
+                    value,
+                    allowed,
+                })
+            }
+        };
+        check(
+            "safety.encoder_timeout_s",
+            self.encoder_timeout_s,
+            0.01,
+            10.0,
+            "0.01..=10 s",
+        )?;
+        check(
+            "safety.ins_timeout_s",
+            self.ins_timeout_s,
+            0.01,
+            10.0,
+            "0.01..=10 s",
+        )?;
+        check(
+            "safety.dead_reckoning_s",
+            self.dead_reckoning_s,
+            0.1,
+            3600.0,
+            "0.1..=3600 s",
+        )?;
+        if self.link_timeout_s != 0.0 {
+            check(
+                "safety.link_timeout_s",
+                self.link_timeout_s,
+                0.5,
+                86_400.0,
+                "0 (off) or 0.5..=86400 s",
+            )?;
+        }
+        check(
+            "safety.command_max_age_s",
+            self.command_max_age_s,
+            0.01,
+            60.0,
+            "0.01..=60 s",
+        )?;
+        check(
+            "safety.fast_stop_ticks",
+            f64::from(self.fast_stop_ticks),
+            1.0,
+            2.0,
+            "1..=2",
+        )?;
+        check(
+            "safety.counter_max_delta",
+            f64::from(self.counter_max_delta),
+            1.0,
+            7.0,
+            "1..=7",
+        )?;
+        Ok(())
+    }
+}
+
+/// Accepted surface commands of one tick, folded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct CommandEvents {
+    pub estop: bool,
+    pub clear_estop: bool,
+    /// The last non-`None` request of the tick.
+    pub request: Option<ModeRequest>,
 }
 
 /// What the core observed this tick, as far as the mode machine cares.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TickEvents {
+    /// A pose estimate exists and the encoders and INS are fresh.
     pub pose_available: bool,
     pub route_complete: bool,
     pub solver_exhausted: bool,
     pub estimate_invalid: bool,
+    /// The re-planner found an obstacle on the route and no detour.
     pub route_blocked: bool,
     /// The stop ramp has reached zero setpoints.
     pub at_rest: bool,
+    pub encoder_timeout: bool,
+    pub ins_timeout: bool,
+    pub position_lost: bool,
+    /// The surface link is lost and the segment being driven is finished.
+    pub link_hold_due: bool,
+    pub command: CommandEvents,
 }
 
 /// The mode machine. Faults latch; a stop never silently turns back into tracking.
@@ -60,18 +310,29 @@ pub struct TickEvents {
 pub struct ModeMachine {
     mode: Mode,
     reason: Option<StopReason>,
+    estop: bool,
+    start: StartPolicy,
+    /// Auto-start is spent once the supervisor has started (a later start needs `Track`).
+    started: bool,
 }
 
 impl Default for ModeMachine {
     fn default() -> Self {
-        Self {
-            mode: Mode::Standby,
-            reason: None,
-        }
+        Self::new(StartPolicy::Auto)
     }
 }
 
 impl ModeMachine {
+    pub fn new(start: StartPolicy) -> Self {
+        Self {
+            mode: Mode::Standby,
+            reason: None,
+            estop: false,
+            start,
+            started: false,
+        }
+    }
+
     pub fn mode(&self) -> Mode {
         self.mode
     }
@@ -80,98 +341,127 @@ impl ModeMachine {
         self.reason
     }
 
+    pub fn estop_latched(&self) -> bool {
+        self.estop
+    }
+
+    /// Whether tracking has ever started.
+    pub fn started(&self) -> bool {
+        self.started
+    }
+
+    /// Tracking ⇄ Avoiding, for the re-planner; ignored in every other mode.
+    pub fn set_avoiding(&mut self, avoiding: bool) -> Mode {
+        self.mode = match (self.mode, avoiding) {
+            (Mode::Tracking, true) => Mode::Avoiding,
+            (Mode::Avoiding, false) => Mode::Tracking,
+            (m, _) => m,
+        };
+        self.mode
+    }
+
+    fn stop(&mut self, reason: StopReason) {
+        if reason.fault_bit().is_empty() {
+            tracing::info!(reason = ?reason, from = self.mode.as_str(), "supervisor stopping");
+        } else {
+            tracing::warn!(reason = ?reason, from = self.mode.as_str(), "supervisor stopping");
+        }
+        self.reason = Some(reason);
+        self.mode = Mode::Stopping;
+    }
+
     /// Applies this tick's events and returns the mode to act in.
     pub fn update(&mut self, ev: TickEvents) -> Mode {
-        let stop = if ev.estimate_invalid {
-            Some(StopReason::EstimateInvalid)
-        } else if ev.route_blocked {
-            Some(StopReason::RouteBlocked)
-        } else if ev.solver_exhausted {
-            Some(StopReason::SolverExhausted)
-        } else if ev.route_complete {
-            Some(StopReason::RouteComplete)
+        let c = ev.command;
+        if c.estop {
+            if !self.estop {
+                tracing::error!(from = self.mode.as_str(), "e-stop asserted");
+            }
+            self.estop = true;
+            if self.mode != Mode::Fault {
+                self.reason = Some(StopReason::EStop);
+            }
+            self.mode = Mode::Fault;
+        } else if c.clear_estop && self.estop {
+            tracing::warn!("e-stop cleared by command");
+            self.estop = false;
+            if self.reason == Some(StopReason::EStop) {
+                self.mode = Mode::Standby;
+                self.reason = None;
+            }
+        }
+        if self.estop {
+            return self.mode;
+        }
+        let fast = if ev.encoder_timeout {
+            Some(StopReason::EncoderTimeout)
+        } else if ev.ins_timeout {
+            Some(StopReason::InsTimeout)
         } else {
             None
         };
-        self.mode = match (self.mode, stop) {
-            (Mode::Fault, _) => Mode::Fault,
-            (Mode::Standby, _) if !ev.pose_available => Mode::Standby,
-            (Mode::Tracking | Mode::Standby, Some(r)) => {
-                self.reason = Some(r);
-                Mode::Stopping
+        match self.mode {
+            Mode::Fault => {
+                if c.request == Some(ModeRequest::Standby) {
+                    tracing::warn!(reason = ?self.reason, "fault reset by command");
+                    self.mode = Mode::Standby;
+                    self.reason = None;
+                }
             }
-            (Mode::Standby, None) => Mode::Tracking,
-            (Mode::Tracking, None) => Mode::Tracking,
-            (Mode::Stopping, _) if ev.at_rest => match self.reason {
-                Some(StopReason::RouteComplete) => Mode::Done,
-                _ => Mode::Fault,
-            },
-            (Mode::Stopping, _) => Mode::Stopping,
-            (Mode::Done, _) => Mode::Done,
-        };
+            Mode::Done => {}
+            Mode::Standby => {
+                let start = c.request == Some(ModeRequest::Track)
+                    || (self.start == StartPolicy::Auto && !self.started);
+                if c.request == Some(ModeRequest::Stop) {
+                    self.reason = Some(StopReason::OperatorStop);
+                    self.mode = Mode::Done;
+                } else if start && ev.pose_available {
+                    self.started = true;
+                    self.reason = None;
+                    self.mode = Mode::Tracking;
+                }
+            }
+            Mode::Tracking | Mode::Avoiding => {
+                let stop = fast
+                    .or(ev.estimate_invalid.then_some(StopReason::EstimateInvalid))
+                    .or(ev.route_blocked.then_some(StopReason::RouteBlocked))
+                    .or(ev.solver_exhausted.then_some(StopReason::SolverExhausted))
+                    .or(ev.position_lost.then_some(StopReason::PositionLost))
+                    .or(match c.request {
+                        Some(ModeRequest::Stop) => Some(StopReason::OperatorStop),
+                        Some(ModeRequest::Hold | ModeRequest::Standby) => Some(StopReason::Hold),
+                        _ => None,
+                    })
+                    .or(ev.route_complete.then_some(StopReason::RouteComplete))
+                    .or(ev.link_hold_due.then_some(StopReason::LinkLost));
+                if let Some(r) = stop {
+                    self.stop(r);
+                }
+            }
+            Mode::Stopping => {
+                // Losing a sensor during a ramp stop makes it a fast (fault) stop.
+                if let Some(r) = fast
+                    && self.reason.map(StopReason::kind) != Some(StopKind::Fast)
+                {
+                    self.stop(r);
+                } else if c.request == Some(ModeRequest::Stop)
+                    && matches!(self.reason, Some(StopReason::Hold | StopReason::LinkLost))
+                {
+                    self.reason = Some(StopReason::OperatorStop);
+                }
+                if ev.at_rest {
+                    let end = self.reason.map_or(Mode::Fault, StopReason::end_mode);
+                    self.mode = end;
+                    if end == Mode::Standby {
+                        self.reason = None;
+                    }
+                }
+            }
+        }
         self.mode
     }
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn standby_until_pose_then_tracking() {
-        let mut m = ModeMachine::default();
-        assert_eq!(m.update(TickEvents::default()), Mode::Standby);
-        let ok = TickEvents {
-            pose_available: true,
-            ..Default::default()
-        };
-        assert_eq!(m.update(ok), Mode::Tracking);
-        assert_eq!(m.update(ok), Mode::Tracking);
-    }
-
-    #[test]
-    fn solver_exhaustion_stops_and_latches_fault() {
-        let mut m = ModeMachine::default();
-        let ok = TickEvents {
-            pose_available: true,
-            ..Default::default()
-        };
-        m.update(ok);
-        let bad = TickEvents {
-            solver_exhausted: true,
-            ..ok
-        };
-        assert_eq!(m.update(bad), Mode::Stopping);
-        assert_eq!(m.reason(), Some(StopReason::SolverExhausted));
-        // A good solve while stopping does not resume tracking.
-        assert_eq!(m.update(ok), Mode::Stopping);
-        let rest = TickEvents {
-            at_rest: true,
-            ..ok
-        };
-        assert_eq!(m.update(rest), Mode::Fault);
-        assert_eq!(m.update(ok), Mode::Fault);
-    }
-
-    #[test]
-    fn route_completion_ends_in_done() {
-        let mut m = ModeMachine::default();
-        let ok = TickEvents {
-            pose_available: true,
-            ..Default::default()
-        };
-        m.update(ok);
-        let end = TickEvents {
-            route_complete: true,
-            ..ok
-        };
-        assert_eq!(m.update(end), Mode::Stopping);
-        assert_eq!(
-            m.update(TickEvents {
-                at_rest: true,
-                ..end
-            }),
-            Mode::Done
-        );
-    }
-}
+#[path = "safety_tests.rs"]
+mod tests;

@@ -1,5 +1,9 @@
 //! The supervisor core: one pure `step(now, inputs) -> outputs` wiring estimator → reference → MPC →
-//! correction → setpoints, with the mode machine deciding when to stop. No I/O, no clock.
+//! correction → setpoints, with the watchdogs, surface commands and mode machine deciding when to
+//! start and how to stop. No I/O, no clock: every time is passed in.
+//!
+//! Route clock: cycle 0 is the tick that first enters Tracking (in `benthic sim` the first tick);
+//! the clock pauses outside Tracking/Avoiding/Stopping, so a hold resumes where it stopped.
 
 use crate::control::mpc::LtvMpc;
 use crate::control::{
@@ -7,17 +11,23 @@ use crate::control::{
     ReferenceWindow, SolveOutcome,
 };
 use crate::correction::{Calibration, CorrectionFlag};
-use crate::estimate::{
-    EstimateError, EstimatorConfig, EstimatorKind, PoseFilter, PositionSource, UpdateOutcome,
-};
-use crate::inputs::{SensorInput, Stamped, Track};
-use crate::model::{BodyRates, Pose, VehicleParams, WheelSpeeds, wrap_angle};
+use crate::estimate::{EstimateError, EstimatorConfig, EstimatorKind, PoseFilter};
+use crate::inputs::{Stamped, Track};
+use crate::io::values::FaultBits;
+use crate::model::{BodyRates, Pose, VehicleParams, WheelSpeeds};
 use crate::route::path::Reference;
 use crate::route::replan::{ReplanOutcome, Replanner};
-use crate::safety::{Mode, ModeMachine, StopReason, TickEvents};
+use crate::safety::{
+    Mode, ModeMachine, SafetyConfig, SafetyError, StopKind, StopReason, TickEvents,
+};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use thiserror::Error;
+
+mod ingest;
+mod watch;
+pub use watch::{CommandCounters, StampedCommand};
+use watch::{CommandGate, Watchdogs, hold_cycle};
 
 /// Which pose source feeds the MPC (the paper's three configurations).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -94,6 +104,12 @@ pub enum SupervisorError {
     Estimate(#[from] EstimateError),
     #[error("reference has {have} samples, the horizon needs at least {need}")]
     ShortReference { have: usize, need: usize },
+    #[error(transparent)]
+    Safety(#[from] SafetyError),
+    #[error(
+        "safety.command_max_age_s = {value_s} is shorter than the control period {period_s} s; commands would expire before their tick"
+    )]
+    CommandAgeBelowPeriod { value_s: f64, period_s: f64 },
 }
 
 /// Everything the supervisor needs to know, validated by its producers.
@@ -136,6 +152,10 @@ pub struct StepOutput {
     pub reference: Pose,
     pub control: Option<ControlOutput>,
     pub correction_flags: [CorrectionFlag; 2],
+    /// Active faults (the live watchdog conditions and the latched stop reason).
+    pub faults: FaultBits,
+    /// The drive may move (tracking or ramping down); false at rest, in a fault and on e-stop.
+    pub drive_enabled: bool,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -161,8 +181,18 @@ pub struct Supervisor {
     odometry: BodyRates,
     u_prev: WheelSpeeds,
     modes: ModeMachine,
+    /// Route-clock origin: time of cycle 0, moved on resume so that the clock pauses.
     start: Option<Duration>,
+    cycle: usize,
     counters: InputCounters,
+    watch: Watchdogs,
+    gate: CommandGate,
+    /// Cycles at which route segments end (for "finish the segment, then hold").
+    segment_ends: Vec<usize>,
+    link_hold_at: Option<usize>,
+    /// Per-tick decrement of a fast stop, fixed when it starts.
+    fast_step: Option<WheelSpeeds>,
+    fast_stop_ticks: u32,
     replan: Option<OnlineReplan>,
 }
 
@@ -217,9 +247,16 @@ impl Supervisor {
             reckoned_to: Duration::ZERO,
             odometry: BodyRates::default(),
             u_prev: initial_wheels,
-            modes: ModeMachine::default(),
+            modes: ModeMachine::new(SafetyConfig::unattended().start),
             start: None,
+            cycle: 0,
             counters: InputCounters::default(),
+            watch: Watchdogs::new(&SafetyConfig::unattended()),
+            gate: CommandGate::new(&SafetyConfig::unattended()),
+            segment_ends: Vec::new(),
+            link_hold_at: None,
+            fast_step: None,
+            fast_stop_ticks: SafetyConfig::unattended().fast_stop_ticks,
             replan: None,
         })
     }
@@ -271,6 +308,49 @@ impl Supervisor {
         }
     }
 
+    /// Replaces the safety configuration ([`SafetyConfig::unattended`] by default: auto-start,
+    /// no surface-link watchdog — what `benthic sim` runs with). Call before the first step.
+    pub fn with_safety(mut self, cfg: &SafetyConfig) -> Result<Self, SupervisorError> {
+        cfg.validate()?;
+        let period_s = self.cfg.period.as_secs_f64();
+        if cfg.command_max_age_s < period_s {
+            return Err(SupervisorError::CommandAgeBelowPeriod {
+                value_s: cfg.command_max_age_s,
+                period_s,
+            });
+        }
+        self.modes = ModeMachine::new(cfg.start);
+        self.watch = Watchdogs::new(cfg);
+        self.gate = CommandGate::new(cfg);
+        self.fast_stop_ticks = cfg.fast_stop_ticks;
+        Ok(self)
+    }
+
+    /// Cycles at which the route's segments end, ascending: a surface-link loss finishes the
+    /// segment being driven and holds at the next of these.
+    pub fn with_segment_ends(mut self, mut cycles: Vec<usize>) -> Self {
+        cycles.sort_unstable();
+        self.segment_ends = cycles;
+        self
+    }
+
+    pub fn command_counters(&self) -> CommandCounters {
+        self.gate.counters()
+    }
+
+    pub fn estop_latched(&self) -> bool {
+        self.modes.estop_latched()
+    }
+
+    /// Route cycle of the last tick.
+    pub fn cycle(&self) -> usize {
+        self.cycle
+    }
+
+    pub fn stop_reason(&self) -> Option<StopReason> {
+        self.modes.reason()
+    }
+
     pub fn counters(&self) -> InputCounters {
         self.counters
     }
@@ -300,217 +380,94 @@ impl Supervisor {
         (c.wheel_speed_rad_s, c.flag)
     }
 
-    fn track_speed(&self, track: Track, wheel_rad_s: f64) -> f64 {
-        if !self.cfg.correction {
-            return self.cfg.vehicle.wheel_radius_m * wheel_rad_s;
-        }
-        match track {
-            Track::Left => self.calibration.left.track_speed_mps(wheel_rad_s),
-            Track::Right => self.calibration.right.track_speed_mps(wheel_rad_s),
-        }
-    }
-
-    fn ingest(&mut self, s: &Stamped) {
-        let t = s.received_at;
-        match s.input {
-            SensorInput::Encoder {
-                track,
-                wheel_speed_rad_s,
-                ..
-            } => {
-                if !wheel_speed_rad_s.is_finite() {
-                    self.reject_invalid("encoder");
-                    return;
-                }
-                match self.filter.as_mut() {
-                    Some(f) => f.predict_to(t, self.odometry),
-                    None => self.dead_reckon(t),
-                }
-                let i = match track {
-                    Track::Left => 0,
-                    Track::Right => 1,
-                };
-                self.latest.wheel_rad_s[i] = Some(wheel_speed_rad_s);
-                if let [Some(l), Some(r)] = self.latest.wheel_rad_s {
-                    let (vl, vr) = (
-                        self.track_speed(Track::Left, l),
-                        self.track_speed(Track::Right, r),
-                    );
-                    self.odometry = self.cfg.vehicle.body_rates_from_tracks(vl, vr);
-                }
-                self.counters.accepted += 1;
-            }
-            SensorInput::InsAttitude {
-                heading_rad,
-                heading_sigma_rad,
-                ..
-            } => {
-                if !(heading_rad.is_finite() && heading_sigma_rad.is_finite()) {
-                    self.reject_invalid("ins attitude");
-                    return;
-                }
-                let h = match self.unwrapped_heading {
-                    Some(prev) => prev + wrap_angle(heading_rad - prev),
-                    None => heading_rad,
-                };
-                self.unwrapped_heading = Some(h);
-                self.latest.heading_rad = Some(h);
-                if let Some(f) = self.filter.as_mut() {
-                    f.predict_to(t, self.odometry);
-                    let out = f.update_heading(t, heading_rad, heading_sigma_rad);
-                    self.count(out);
-                } else {
-                    self.counters.accepted += 1;
-                }
-            }
-            SensorInput::InsPosition {
-                east_m,
-                north_m,
-                sigma_m,
-                valid_at,
-            } => self.ingest_fix(t, PositionSource::Ins, valid_at, east_m, north_m, sigma_m),
-            SensorInput::UsblFix {
-                east_m,
-                north_m,
-                sigma_m,
-                valid_at,
-            } => self.ingest_fix(t, PositionSource::Usbl, valid_at, east_m, north_m, sigma_m),
-        }
-    }
-
-    fn ingest_fix(
-        &mut self,
-        t: Duration,
-        source: PositionSource,
-        valid_at: Duration,
-        east_m: f64,
-        north_m: f64,
-        sigma_m: f64,
-    ) {
-        if !(east_m.is_finite() && north_m.is_finite() && sigma_m.is_finite()) {
-            self.reject_invalid("position fix");
-            return;
-        }
-        // The raw pass-through (plain MPC) trusts only the INS position; USBL fixes are late
-        // and metres off, so without a filter they would make things worse.
-        if matches!(source, PositionSource::Ins) || self.latest.position.is_none() {
-            self.latest.position = Some((east_m, north_m));
-            self.reckoned_to = t;
-        }
-        if let Some(f) = self.filter.as_mut() {
-            f.predict_to(t, self.odometry);
-            let out = f.update_position(source, valid_at, east_m, north_m, sigma_m);
-            self.count(out);
-        } else {
-            self.counters.accepted += 1;
-        }
-    }
-
-    /// Advances the raw position with the held odometry (pass-through mode only), so a 10 Hz
-    /// control loop on 1 Hz fixes does not act on a position up to a second old.
-    fn dead_reckon(&mut self, t: Duration) {
-        if t <= self.reckoned_to {
-            return;
-        }
-        let dt_s = (t - self.reckoned_to).as_secs_f64();
-        self.reckoned_to = t;
-        if let (Some((x, y)), Some(h)) = (self.latest.position, self.latest.heading_rad) {
-            let p = crate::model::euler_step_rates(Pose::new(x, y, h), self.odometry, dt_s);
-            self.latest.position = Some((p.x_m, p.y_m));
-        }
-    }
-
-    fn reject_invalid(&mut self, what: &'static str) {
-        self.counters.rejected_invalid += 1;
-        tracing::warn!(input = what, "non-finite sensor value rejected");
-    }
-
-    fn count(&mut self, out: UpdateOutcome) {
-        match out {
-            UpdateOutcome::Accepted { .. } => self.counters.accepted += 1,
-            UpdateOutcome::RejectedOutlier { .. } => self.counters.rejected_outlier += 1,
-            UpdateOutcome::TooOld => self.counters.rejected_too_old += 1,
-            UpdateOutcome::Invalid => self.counters.rejected_invalid += 1,
-        }
-    }
-
-    /// Starts the filter once heading and position are both known.
-    fn try_initialise(&mut self, now: Duration) -> Result<(), SupervisorError> {
-        if self.filter.is_some() {
-            return Ok(());
-        }
-        let (Some(kind), Some(h), Some((x, y))) = (
-            self.cfg.controller.estimator(),
-            self.latest.heading_rad,
-            self.latest.position,
-        ) else {
-            return Ok(());
-        };
-        self.filter = Some(PoseFilter::new(
-            kind,
-            &self.cfg.estimator,
-            Pose::new(x, y, h),
-            None,
-            now,
-        )?);
-        Ok(())
-    }
-
-    fn current_pose(&mut self, now: Duration) -> Option<Pose> {
-        match self.filter.as_mut() {
-            Some(f) => {
-                f.predict_to(now, self.odometry);
-                Some(f.pose())
-            }
-            None if self.cfg.controller.estimator().is_none() => {
-                self.dead_reckon(now);
-                let (x, y) = self.latest.position?;
-                Some(Pose::new(x, y, self.latest.heading_rad?))
-            }
-            None => None,
-        }
-    }
-
     /// One control tick at time `now`: ingest the inputs received since the last tick (in arrival
-    /// order), then estimate, control and correct.
+    /// order), then estimate, control and correct. No surface commands: see [`Self::step_with`].
     pub fn step(&mut self, now: Duration, inputs: &[Stamped]) -> StepOutput {
+        self.step_with(now, inputs, &[])
+    }
+
+    /// [`Self::step`] with the surface commands received since the last tick (arrival order).
+    pub fn step_with(
+        &mut self,
+        now: Duration,
+        inputs: &[Stamped],
+        commands: &[StampedCommand],
+    ) -> StepOutput {
         for s in inputs {
             self.ingest(s);
         }
+        let command = self.gate.fold(now, commands, &mut self.watch);
         if let Err(e) = self.try_initialise(now) {
             tracing::warn!(error = %e, "estimator could not start");
         }
         let pose = self.current_pose(now);
-        let start = *self.start.get_or_insert(now);
+        let (watch, newly_lost) = self.watch.check(now);
+        if newly_lost {
+            self.gate.link_lost();
+            self.link_hold_at = Some(hold_cycle(&self.segment_ends, self.cycle));
+        } else if !watch.link_lost {
+            self.link_hold_at = None;
+        }
+        let estimate_invalid = pose.is_some_and(|p| !p.is_finite());
+        let before = self.modes.mode();
+        // Phase 1: commands, watchdogs and the start condition.
+        let mut mode = self.modes.update(TickEvents {
+            pose_available: pose.is_some()
+                && watch.encoders_seen
+                && watch.attitude_seen
+                && !watch.encoder_timeout
+                && !watch.ins_timeout
+                && !watch.position_lost,
+            estimate_invalid,
+            encoder_timeout: watch.encoder_timeout,
+            ins_timeout: watch.ins_timeout,
+            position_lost: watch.position_lost,
+            link_hold_due: self.link_hold_at.is_some_and(|c| self.cycle >= c),
+            command,
+            ..TickEvents::default()
+        });
         let period_s = self.cfg.period.as_secs_f64();
-        let cycle = ((now.saturating_sub(start)).as_secs_f64() / period_s).round() as usize;
+        if mode.is_driving() && !before.is_driving() {
+            // (Re)start the route clock where it stopped.
+            self.start = Some(now.saturating_sub(self.cfg.period.mul_f64(self.cycle as f64)));
+        }
+        if matches!(mode, Mode::Tracking | Mode::Avoiding | Mode::Stopping)
+            && let Some(start) = self.start
+        {
+            self.cycle = ((now.saturating_sub(start)).as_secs_f64() / period_s).round() as usize;
+        }
+        let cycle = self.cycle;
         let reference_pose = self.reference.pose(cycle);
-
         if let Some(p) = pose.filter(|p| p.is_finite()) {
             self.replan_tick(&p);
         }
+
+        // Phase 2: route end and the controller.
         let mut events = TickEvents {
             route_blocked: self.replan.as_ref().is_some_and(|r| r.blocked),
             pose_available: pose.is_some(),
             route_complete: cycle >= self.reference.cycles(),
-            estimate_invalid: pose.is_some_and(|p| !p.is_finite()),
             ..TickEvents::default()
         };
-        let control = match (
-            self.modes.mode(),
-            events.route_complete,
-            pose.filter(|p| p.is_finite()),
-        ) {
-            (Mode::Standby | Mode::Tracking, false, Some(p)) => {
-                Some(self.run_mpc(cycle, &p, &mut events))
-            }
+        let control = match (mode.is_driving(), events.route_complete, pose) {
+            (true, false, Some(p)) if p.is_finite() => Some(self.run_mpc(cycle, &p, &mut events)),
             _ => None,
         };
-        let mut mode = self.modes.update(events);
+        if mode.is_driving() {
+            mode = self.modes.update(events);
+        }
+        let reason = self.modes.reason();
         let nominal = match (mode, &control) {
-            (Mode::Tracking, Some(c)) => c.command,
-            (Mode::Standby, _) => WheelSpeeds::ZERO,
-            _ => self.ramp_down(),
+            (Mode::Tracking | Mode::Avoiding, Some(c)) => c.command,
+            // Before the first start the vehicle may already be rolling (a flying start):
+            // keep u_prev so that the first MPC move starts from it.
+            (Mode::Standby, _) if !self.modes.started() => WheelSpeeds::ZERO,
+            (Mode::Stopping, _) => self.stop_step(reason),
+            (Mode::Tracking | Mode::Avoiding, None) => self.ramp_down(),
+            _ => {
+                self.u_prev = WheelSpeeds::ZERO;
+                WheelSpeeds::ZERO
+            }
         };
         if matches!(mode, Mode::Stopping) && nominal == WheelSpeeds::ZERO {
             mode = self.modes.update(TickEvents {
@@ -518,14 +475,51 @@ impl Supervisor {
                 ..events
             });
         }
-        self.u_prev = nominal;
+        if mode != Mode::Stopping {
+            self.fast_step = None;
+        }
+        if self.modes.started() || mode != Mode::Standby {
+            self.u_prev = nominal;
+        }
         let (l, fl) = self.correct(Track::Left, nominal.left_rad_s);
         let (r, fr) = self.correct(Track::Right, nominal.right_rad_s);
-        if [fl, fr]
+        let clamped = [fl, fr]
             .iter()
-            .any(|f| matches!(f, CorrectionFlag::Clamped))
-        {
+            .any(|f| matches!(f, CorrectionFlag::Clamped));
+        if clamped {
             self.counters.corrections_clamped += 1;
+        }
+        let mut faults = self
+            .modes
+            .reason()
+            .map_or(FaultBits::NONE, StopReason::fault_bit);
+        for (on, bit) in [
+            (self.modes.estop_latched(), FaultBits::ESTOP),
+            (watch.link_lost, FaultBits::COMMAND_TIMEOUT),
+            (watch.encoder_timeout, FaultBits::ENCODER_TIMEOUT),
+            (watch.ins_timeout, FaultBits::INS_TIMEOUT),
+            (watch.position_lost, FaultBits::POSITION_STALE),
+            (estimate_invalid, FaultBits::ESTIMATOR_INCONSISTENT),
+            (clamped, FaultBits::SETPOINT_LIMITED),
+            (
+                control.as_ref().is_some_and(|c| {
+                    matches!(
+                        c.outcome,
+                        SolveOutcome::Fallback(_) | SolveOutcome::Exhausted(_)
+                    )
+                }),
+                FaultBits::SOLVER_FALLBACK,
+            ),
+            (
+                pose.is_some_and(|p| {
+                    p.along_cross_error(&reference_pose).1.abs() > self.cfg.mpc.corridor_m
+                }) && mode.is_driving(),
+                FaultBits::DEVIATION_LIMIT,
+            ),
+        ] {
+            if on {
+                faults |= bit;
+            }
         }
         StepOutput {
             cycle,
@@ -537,6 +531,29 @@ impl Supervisor {
             reference: reference_pose,
             control,
             correction_flags: [fl, fr],
+            faults,
+            drive_enabled: matches!(mode, Mode::Tracking | Mode::Avoiding | Mode::Stopping),
+        }
+    }
+
+    /// The next setpoint of a stop in progress.
+    fn stop_step(&mut self, reason: Option<StopReason>) -> WheelSpeeds {
+        match reason.map(StopReason::kind) {
+            Some(StopKind::Immediate) => WheelSpeeds::ZERO,
+            Some(StopKind::Fast) => {
+                let n = f64::from(self.fast_stop_ticks);
+                let u = self.u_prev;
+                let d = self.cfg.limits.du_max_rad_s;
+                let step = *self.fast_step.get_or_insert(WheelSpeeds::new(
+                    (u.left_rad_s.abs() / n).max(d),
+                    (u.right_rad_s.abs() / n).max(d),
+                ));
+                WheelSpeeds::new(
+                    toward_zero(u.left_rad_s, step.left_rad_s),
+                    toward_zero(u.right_rad_s, step.right_rad_s),
+                )
+            }
+            _ => self.ramp_down(),
         }
     }
 
@@ -566,17 +583,19 @@ impl Supervisor {
     /// Steps the previous command toward zero by at most the rate limit.
     fn ramp_down(&self) -> WheelSpeeds {
         let d = self.cfg.limits.du_max_rad_s;
-        let toward = |u: f64| {
-            if u.abs() <= d {
-                0.0
-            } else {
-                u - d * u.signum()
-            }
-        };
         WheelSpeeds::new(
-            toward(self.u_prev.left_rad_s),
-            toward(self.u_prev.right_rad_s),
+            toward_zero(self.u_prev.left_rad_s, d),
+            toward_zero(self.u_prev.right_rad_s, d),
         )
+    }
+}
+
+/// `u` moved toward zero by `step`, not past it (a NaN command becomes zero).
+fn toward_zero(u: f64, step: f64) -> f64 {
+    if u.is_nan() || u.abs() <= step {
+        0.0
+    } else {
+        u - step * u.signum()
     }
 }
 
@@ -593,3 +612,6 @@ fn unreachable_window(mpc: &mut dyn Controller, pose: &Pose, u_prev: WheelSpeeds
         },
     )
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,24 +1,39 @@
 #!/usr/bin/env bash
-# Runs the vcan integration tests (tests/vcan.rs) on real kernel SocketCAN: natively when this
-# host can create a vcan interface (a vehicle computer, a laptop after `modprobe vcan`), inside a
-# user-mode-linux guest otherwise (CI: the host kernel has no CAN at all). Fails — never skips —
-# when neither works, unless BENTHIC_SKIP_VCAN=1 is set.
+# Runs the vcan test binary (tests/vcan.rs: SocketCAN, and `benthic run` + `benthic vehicle-sim`
+# as two processes on kernel vcan) on real kernel CAN:
+#   - natively when this host can create a vcan interface (root and the vcan module: a vehicle
+#     computer, a laptop after `modprobe vcan`);
+#   - otherwise inside a User-Mode-Linux guest (scripts/vcan/uml-run.sh as cargo's runner; the
+#     test binary is built here, on the host, and only run in the guest).
+# It FAILS when neither works; BENTHIC_SKIP_VCAN=1 skips it explicitly (e.g. on a laptop).
+# Extra arguments go to the test binary (e.g. a test name filter).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-if [ -n "${BENTHIC_SKIP_VCAN:-}" ]; then
-  echo "vcan tests SKIPPED (BENTHIC_SKIP_VCAN is set)" >&2
+if [ "${BENTHIC_SKIP_VCAN:-0}" = "1" ]; then
+  echo "scripts/vcan/test.sh: BENTHIC_SKIP_VCAN=1: vcan tests SKIPPED" >&2
   exit 0
 fi
-cargo build --release --bin benthic
+export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
+# One at a time: the guest has one CPU, and the closed-loop tests time their reactions.
+args=(--test-threads=1 --nocapture "$@")
+
 cargo test --release --test vcan --no-run
-if ip link add dev bvprobe0 type vcan 2>/dev/null; then
-  ip link del dev bvprobe0
-  echo "vcan: host kernel has vcan, running natively" >&2
-  exec cargo test --release --test vcan -- --test-threads=1
+
+probe=bvcanprobe$$
+probe=${probe:0:15}
+if ip link add dev "$probe" type vcan 2>/dev/null; then
+  ip link del dev "$probe"
+  echo "scripts/vcan/test.sh: this kernel has vcan: running natively" >&2
+  exec cargo test --release --test vcan -- "${args[@]}"
 fi
-echo "vcan: host kernel has no vcan, running in a user-mode-linux guest" >&2
-scripts/vcan/fetch.sh
-export CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_RUNNER=$PWD/scripts/vcan/run-in-guest.sh
-export BENTHIC_VCAN_SHARED=$PWD
-# One guest runs the whole vcan test binary; tests share the guest's single CPU, one at a time.
-exec cargo test --release --test vcan -- --test-threads=1
+
+echo "scripts/vcan/test.sh: no vcan on this kernel: running in a User-Mode-Linux guest" >&2
+if ! scripts/vcan/fetch.sh; then
+  echo "scripts/vcan/test.sh: FAILED: cannot create vcan here and cannot fetch User-Mode Linux" >&2
+  echo "  (set BENTHIC_SKIP_VCAN=1 to skip the vcan tests on purpose)" >&2
+  exit 1
+fi
+host=$(rustc -vV | sed -n 's/^host: //p')
+var=CARGO_TARGET_$(echo "$host" | tr 'a-z-' 'A-Z_')_RUNNER
+export "$var=$PWD/scripts/vcan/uml-run.sh"
+exec cargo test --release --test vcan -- "${args[@]}"

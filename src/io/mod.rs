@@ -1,9 +1,12 @@
 //! The I/O shell: clocks, the CAN contract (DBC), its frame codec and the safety-frame checks.
-//! The codec itself is pure (bytes in, typed values out); sockets and files come on top of it.
+//! The codec itself is pure (bytes in, typed values out); SocketCAN (`socket`) and the
+//! self-healing link with its transmit queue (`link`) sit on top of it.
 pub mod clock;
 pub mod counter;
 pub mod crc;
 pub mod dbc;
 pub mod frame;
+pub mod link;
 pub mod signal;
+pub mod socket;
 pub mod values;

@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# uml-run.sh [--] COMMAND [ARGS...]
+#
+# Runs COMMAND as root inside a User-Mode-Linux guest whose kernel has SocketCAN (can, can-raw,
+# can-dev and vcan loaded), for tests on a host kernel without CAN. The guest boots on the host's
+# own root filesystem (hostfs, read-only, under a tmpfs overlay: writes are dropped at power-off;
+# /tmp is a fresh tmpfs) in the same working directory with the same environment. COMMAND's
+# stdout and stderr come back here (live), and its exit status is this script's.
+#
+# Usable as a cargo runner, so that test binaries built on the host run in the guest:
+#   CARGO_TARGET_X86_64_UNKNOWN_LINUX_GNU_RUNNER=scripts/vcan/uml-run.sh cargo test --test vcan
+# Inside a guest (BENTHIC_IN_GUEST set) it just executes COMMAND.
+#
+# Needs scripts/vcan/fetch.sh to have run. Environment:
+#   BENTHIC_VCAN_DIR      where fetch.sh unpacked (default /var/tmp/benthic-vcan)
+#   BENTHIC_VCAN_RW       colon-separated host directories to mount read-write (default none)
+#   BENTHIC_VCAN_MEM      guest memory (default 1G; a sparse file in $TMPDIR backs it)
+#   BENTHIC_VCAN_TIMEOUT  seconds before the guest is killed (default 900; exit 124)
+#   BENTHIC_VCAN_KEEP=1   keep the run directory (cmd.sh, console.log, out, err, rc)
+# Exit status: COMMAND's; 124 on timeout; 125 if the guest failed around the command.
+set -uo pipefail
+[ "${1:-}" = "--" ] && shift
+if [ $# -eq 0 ]; then
+  echo "usage: uml-run.sh [--] COMMAND [ARGS...]" >&2
+  exit 2
+fi
+[ -n "${BENTHIC_IN_GUEST:-}" ] && exec "$@"
+
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+dir=${BENTHIC_VCAN_DIR:-/var/tmp/benthic-vcan}
+uml=$dir/uml/usr/bin/linux.uml
+bb=$dir/busybox/bin/busybox
+mods=$(ls -d "$dir"/uml/usr/lib/uml/modules/* 2>/dev/null | head -n 1)
+if [ ! -x "$uml" ] || [ ! -x "$bb" ] || [ -z "$mods" ]; then
+  echo "uml-run.sh: no User-Mode Linux in $dir; run scripts/vcan/fetch.sh first" >&2
+  exit 125
+fi
+
+run=$(mktemp -d "${TMPDIR:-/tmp}/benthic-uml.XXXXXX") || exit 125
+[ -n "${BENTHIC_VCAN_KEEP:-}" ] || trap 'rm -rf "$run"' EXIT
+case $run in *[[:space:]]*) echo "uml-run.sh: no spaces in TMPDIR: $run" >&2; exit 125 ;; esac
+
+# The command with its working directory and environment, replayed by bash in the guest.
+{
+  export -p | grep -vE '^declare -x (PWD|OLDPWD|SHLVL|_)='
+  echo 'export BENTHIC_IN_GUEST=1'
+  printf 'cd -- %q || exit 125\n' "$PWD"
+  printf 'exec'
+  printf ' %q' "$@"
+  echo
+} >"$run/cmd.sh"
+rw=""
+IFS=: read -ra dirs <<<"${BENTHIC_VCAN_RW:-}"
+for d in "${dirs[@]}"; do
+  [ -n "$d" ] || continue
+  d=$(cd "$d" && pwd -P) || exit 125
+  case $d in *[[:space:]]*) echo "uml-run.sh: no spaces in BENTHIC_VCAN_RW: $d" >&2; exit 125 ;; esac
+  rw="$rw $d"
+done
+echo "rw_dirs='$rw'" >"$run/guest.env"
+: >"$run/out"
+: >"$run/err"
+
+# Kernel parameters: hostfs root, our init (bash reads the script, so it needs no exec bit);
+# pty.legacy_count=0 saves ~2 s of boot; the console goes to console.log.
+timeout -k 5 "${BENTHIC_VCAN_TIMEOUT:-900}" "$uml" \
+  mem="${BENTHIC_VCAN_MEM:-1G}" root=/dev/root rootfstype=hostfs rootflags=/ ro quiet \
+  pty.legacy_count=0 con=null ssl=null con0=null,fd:3 init=/bin/bash \
+  benthic_run="$run" benthic_bb="$bb" benthic_mods="$mods" -- "$here/uml-init" \
+  3>"$run/console.log" </dev/null >/dev/null 2>&1 &
+pid=$!
+tail -q -n +1 -s 0.2 -F --pid="$pid" "$run/out" 2>/dev/null &
+t_out=$!
+tail -q -n +1 -s 0.2 -F --pid="$pid" "$run/err" >&2 2>/dev/null &
+t_err=$!
+wait "$pid"
+urc=$?
+wait "$t_out" "$t_err" 2>/dev/null
+
+if [ -s "$run/rc" ]; then
+  exit "$(cat "$run/rc")"
+fi
+echo "uml-run.sh: the guest did not report an exit status (linux.uml/timeout: $urc); console:" >&2
+tail -n 30 "$run/console.log" >&2
+[ "$urc" -eq 124 ] && exit 124
+exit 125

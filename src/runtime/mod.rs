@@ -1,0 +1,186 @@
+//! The CAN runtime: `benthic run` (the supervisor core driven by SocketCAN and a fixed-rate tick)
+//! and `benthic vehicle-sim` (the truth model as a CAN node), both on tokio's current-thread
+//! runtime with an injected, optionally time-scaled clock.
+//!
+//! Layout: `core` (frames ↔ the pure supervisor, synchronous), `supervise` (its async loop),
+//! `vehicle` + `simulate` (the vehicle node and its loop), `mission` (the scenario prepared
+//! identically for both processes), `clock`, `stats`. The blocking entry points here are what
+//! `main.rs` calls.
+
+pub mod clock;
+pub mod core;
+pub mod mission;
+pub mod simulate;
+pub mod stats;
+pub mod supervise;
+pub mod vehicle;
+
+use crate::correction::Calibration;
+use crate::io::dbc::{Codec, DbcError};
+use crate::io::link::Link;
+use crate::io::socket::SocketCanOpener;
+use crate::safety::SafetyConfig;
+use crate::sim::SimError;
+use crate::supervisor::ControllerChoice;
+use clock::ScaledClock;
+use mission::{Mission, MissionError, check_time_scale};
+use simulate::{SimulateConfig, VehicleSummary};
+use supervise::{RunConfig, RunSummary};
+use thiserror::Error;
+use vehicle::{VehicleConfig, VehicleSim};
+
+#[derive(Debug, Error)]
+pub enum RuntimeError {
+    #[error(transparent)]
+    Mission(#[from] MissionError),
+    #[error(transparent)]
+    Dbc(#[from] DbcError),
+    #[error("vehicle-sim: {0}")]
+    Sim(#[from] SimError),
+    #[error("cannot start the async runtime: {0}")]
+    Tokio(#[source] std::io::Error),
+    #[error("interface name {iface:?} is not valid; expected e.g. can0 or vcan0")]
+    Iface { iface: String },
+}
+
+/// Everything `benthic run` needs.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub iface: String,
+    pub mission: Mission,
+    pub controller: ControllerChoice,
+    pub correction: bool,
+    pub calibration: Calibration,
+    pub safety: SafetyConfig,
+    pub time_scale: f64,
+    pub run: RunConfig,
+}
+
+/// Everything `benthic vehicle-sim` needs.
+#[derive(Debug, Clone)]
+pub struct VehicleOptions {
+    pub iface: String,
+    pub mission: Mission,
+    /// Calibration and correction the supervisor uses: the flying start launches the truth at
+    /// the motor setpoints they give for cycle 0.
+    pub calibration: Calibration,
+    pub correction: bool,
+    pub time_scale: f64,
+    pub vehicle: VehicleConfig,
+    pub simulate: SimulateConfig,
+}
+
+fn check_iface(iface: &str) -> Result<(), RuntimeError> {
+    let ok = !iface.is_empty()
+        && iface.len() < 16
+        && iface
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+        && !iface.starts_with('.');
+    if ok {
+        Ok(())
+    } else {
+        Err(RuntimeError::Iface {
+            iface: iface.to_string(),
+        })
+    }
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime, RuntimeError> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(RuntimeError::Tokio)
+}
+
+/// Resolves on SIGINT or SIGTERM (or never, if the handlers cannot be installed).
+async fn shutdown_signal() {
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "no SIGTERM handler");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    tokio::select! {
+        r = tokio::signal::ctrl_c() => {
+            if let Err(e) = r {
+                tracing::warn!(error = %e, "no SIGINT handler");
+                std::future::pending::<()>().await;
+            }
+        }
+        () = term => {}
+    }
+}
+
+/// `benthic run`: the supervisor on `opts.iface` until done, a signal or the duration limit.
+pub fn run_supervisor(opts: RunOptions) -> Result<RunSummary, RuntimeError> {
+    check_iface(&opts.iface)?;
+    check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
+    let sup = opts.mission.supervisor(
+        opts.controller,
+        opts.correction,
+        &opts.calibration,
+        &opts.safety,
+        opts.time_scale,
+    )?;
+    let mut core = core::RuntimeCore::new(Codec::embedded()?, sup);
+    let rt = runtime()?;
+    Ok(rt.block_on(async {
+        let clock = ScaledClock::new(opts.time_scale);
+        let mut link = Link::new(
+            SocketCanOpener {
+                iface: opts.iface.clone(),
+            },
+            opts.run.link,
+        );
+        supervise::supervise(&mut core, &mut link, &clock, &opts.run, shutdown_signal()).await
+    }))
+}
+
+/// `benthic vehicle-sim`: the truth model on `opts.iface`.
+pub fn run_vehicle(opts: VehicleOptions) -> Result<VehicleSummary, RuntimeError> {
+    check_iface(&opts.iface)?;
+    check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
+    let launch = opts
+        .mission
+        .launch_setpoints(&opts.calibration, opts.correction);
+    let mut sim = VehicleSim::new(Codec::embedded()?, opts.mission, launch, opts.vehicle)?;
+    let rt = runtime()?;
+    Ok(rt.block_on(async {
+        let clock = ScaledClock::new(opts.time_scale);
+        let mut link = Link::new(
+            SocketCanOpener {
+                iface: opts.iface.clone(),
+            },
+            crate::io::link::LinkConfig::default(),
+        );
+        simulate::simulate(
+            &mut sim,
+            &mut link,
+            &clock,
+            &opts.simulate,
+            shutdown_signal(),
+        )
+        .await
+    }))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interface_names_are_checked() {
+        for ok in ["can0", "vcan12", "can-bus_1"] {
+            assert!(check_iface(ok).is_ok(), "{ok}");
+        }
+        for bad in ["", "../etc", "a b", "waytoolonginterface0", ".x"] {
+            assert!(check_iface(bad).is_err(), "{bad}");
+        }
+    }
+}

@@ -1,0 +1,105 @@
+//! The async loop of `benthic vehicle-sim`: a 100 Hz (clock time) integration tick that catches
+//! the plant up to the clock and sends the sensor frames due, `select!`ed against the CAN link.
+
+use crate::io::clock::Clock;
+use crate::io::frame::StatusMode;
+use crate::io::link::{Link, LinkEvent, LinkStats};
+use crate::io::socket::BusOpener;
+use crate::metrics::TrackingMetrics;
+use crate::runtime::clock::ScaledClock;
+use crate::runtime::stats::CodecCounts;
+use crate::runtime::supervise::EndCause;
+use crate::runtime::vehicle::{VehicleSim, VehicleStats};
+use crate::sim::runner::SUBSTEP;
+use serde::Serialize;
+use std::future::Future;
+use std::time::Duration;
+use tokio::time::MissedTickBehavior;
+
+/// Loop settings of `benthic vehicle-sim`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SimulateConfig {
+    /// End once a status frame reports `Done`.
+    pub exit_on_done: bool,
+    pub max_duration: Option<Duration>,
+}
+
+/// What `benthic vehicle-sim` prints at the end (JSON).
+#[derive(Debug, Clone, Serialize)]
+pub struct VehicleSummary {
+    pub iface: String,
+    pub scenario: String,
+    pub ended_by: EndCause,
+    pub period_s: f64,
+    pub time_scale: f64,
+    pub clock_s: f64,
+    pub cycles: usize,
+    /// Cycles 1..=N for which a status frame arrived (N when the run completed).
+    pub cycles_compared: usize,
+    /// Truth vs reference over those cycles (as `benthic sim`'s deviation figures).
+    pub tracking: TrackingMetrics,
+    pub launched_at_s: Option<f64>,
+    pub final_status_mode: Option<&'static str>,
+    pub vehicle: VehicleStats,
+    pub codec: CodecCounts,
+    pub link: LinkStats,
+}
+
+/// Runs the vehicle node until `shutdown`, a `Done` status (`exit_on_done`) or `max_duration`.
+pub async fn simulate<O: BusOpener>(
+    sim: &mut VehicleSim,
+    link: &mut Link<O>,
+    clock: &ScaledClock,
+    cfg: &SimulateConfig,
+    shutdown: impl Future<Output = ()>,
+) -> VehicleSummary {
+    let mut ticker = tokio::time::interval(clock.to_wall(SUBSTEP));
+    ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut out = Vec::with_capacity(64);
+    link.try_open();
+    tokio::pin!(shutdown);
+    let ended_by = loop {
+        tokio::select! {
+            biased;
+            () = &mut shutdown => break EndCause::Signal,
+            _ = ticker.tick() => {
+                let now = clock.now();
+                sim.advance(now, &mut out);
+                for f in out.drain(..) {
+                    link.send(f);
+                }
+                if cfg.exit_on_done && sim.last_status() == Some(StatusMode::Done) {
+                    break EndCause::Done;
+                }
+                if cfg.max_duration.is_some_and(|m| now >= m) {
+                    break EndCause::MaxDuration;
+                }
+            }
+            ev = link.next() => {
+                if let LinkEvent::Frame { frame, .. } = ev {
+                    sim.on_frame(&frame, clock.now(), &mut out);
+                    for f in out.drain(..) {
+                        link.send(f);
+                    }
+                }
+            }
+        }
+    };
+    let mission = sim.mission();
+    VehicleSummary {
+        iface: link.name().to_string(),
+        scenario: mission.scenario.name.clone(),
+        ended_by,
+        period_s: mission.period().as_secs_f64(),
+        time_scale: clock.scale(),
+        clock_s: clock.now().as_secs_f64(),
+        cycles: mission.scenario.cycles,
+        cycles_compared: sim.deviations().len(),
+        tracking: sim.tracking(),
+        launched_at_s: sim.launched_at().map(|d| d.as_secs_f64()),
+        final_status_mode: sim.last_status().map(StatusMode::dbc_name),
+        vehicle: sim.stats(),
+        codec: sim.codec().stats().into(),
+        link: link.stats(),
+    }
+}

@@ -1,0 +1,194 @@
+//! The async loop of `benthic run`: one task, `select!`ing the fixed-rate control tick against
+//! the self-healing CAN link. Each tick steps the [`RuntimeCore`] and sends the motor setpoint
+//! (first: it has the lower id and the tighter deadline) and the status heartbeat; between ticks
+//! frames are decoded into the core's inbox, stamped with the kernel's receive time mapped onto
+//! the injected clock (or the clock's time of reading).
+//!
+//! Single-threaded on purpose: the core is one state machine, the MPC solve is short against the
+//! period, and the kernel timestamps keep arrival times exact while the tick computes.
+
+use crate::io::clock::Clock;
+use crate::io::link::{Link, LinkConfig, LinkEvent, LinkStats};
+use crate::io::socket::BusOpener;
+use crate::runtime::clock::ScaledClock;
+use crate::runtime::core::{CoreStats, RuntimeCore};
+use crate::runtime::stats::{CodecCounts, DeadlineMonitor, DeadlineStats, Percentiles};
+use crate::safety::{Mode, StopReason};
+use crate::supervisor::{CommandCounters, InputCounters};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::time::Duration;
+use tokio::time::{Instant, MissedTickBehavior};
+
+/// Loop settings of `benthic run`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunConfig {
+    /// Fraction of the (wall) control period by which the setpoint must be on the bus.
+    pub deadline_fraction: f64,
+    /// End the run a few ticks after the supervisor reached `Done` (tests, scripted runs).
+    pub exit_on_done: bool,
+    /// End the run after this much clock time.
+    pub max_duration: Option<Duration>,
+    pub link: LinkConfig,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            deadline_fraction: 0.8,
+            exit_on_done: false,
+            max_duration: None,
+            link: LinkConfig::default(),
+        }
+    }
+}
+
+/// Ticks sent in `Done` before an `exit_on_done` run ends, so listeners see the final mode.
+const DONE_TICKS: u32 = 3;
+/// Frames taken in at the start of a tick at most (a flooded bus cannot starve the tick).
+const MAX_DRAIN: usize = 512;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EndCause {
+    Done,
+    MaxDuration,
+    Signal,
+}
+
+/// Latencies, wall time.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Latencies {
+    /// Arrival of the newest encoder frame a tick used → that tick's setpoint handed to the
+    /// socket. Includes the wait for the tick (up to an encoder period).
+    pub encoder_to_setpoint: Percentiles,
+    /// Tick due → setpoint handed to the socket (scheduling + step + encode).
+    pub tick_to_setpoint: Percentiles,
+    /// `Supervisor::step_with` plus frame encoding.
+    pub step: Percentiles,
+}
+
+/// What `benthic run` prints at the end (JSON).
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    pub iface: String,
+    pub ended_by: EndCause,
+    pub ticks: u64,
+    pub period_s: f64,
+    pub time_scale: f64,
+    pub clock_s: f64,
+    pub final_mode: Mode,
+    pub stop_reason: Option<StopReason>,
+    pub cycle: usize,
+    /// Ticks spent in each mode.
+    pub mode_ticks: BTreeMap<&'static str, u64>,
+    pub deadline: DeadlineStats,
+    pub latency: Latencies,
+    pub core: CoreStats,
+    pub codec: CodecCounts,
+    pub commands: CommandCounters,
+    pub inputs: InputCounters,
+    pub link: LinkStats,
+}
+
+/// Runs the control loop until `shutdown` resolves, the run is done (`exit_on_done`) or
+/// `max_duration` passes.
+pub async fn supervise<O: BusOpener>(
+    core: &mut RuntimeCore,
+    link: &mut Link<O>,
+    clock: &ScaledClock,
+    cfg: &RunConfig,
+    shutdown: impl Future<Output = ()>,
+) -> RunSummary {
+    let period = core.supervisor().config().period;
+    let wall_period = clock.to_wall(period);
+    let mut monitor = DeadlineMonitor::new(wall_period, cfg.deadline_fraction);
+    let mut ticker = tokio::time::interval(wall_period);
+    ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
+    let mut enc_lat = Vec::with_capacity(4096);
+    let mut tick_lat = Vec::with_capacity(4096);
+    let mut step_lat = Vec::with_capacity(4096);
+    let mut mode_ticks: BTreeMap<&'static str, u64> = BTreeMap::new();
+    let mut done_ticks = 0u32;
+    let mut ticks = 0u64;
+    link.try_open();
+    tokio::pin!(shutdown);
+    let ended_by = loop {
+        tokio::select! {
+            biased;
+            () = &mut shutdown => break EndCause::Signal,
+            due = ticker.tick() => {
+                let started = Instant::now();
+                let now = clock.now();
+                if cfg.max_duration.is_some_and(|m| now >= m) {
+                    break EndCause::MaxDuration;
+                }
+                // Everything that arrived before the tick belongs to it.
+                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev));
+                let t = core.tick(now);
+                let stepped = Instant::now();
+                link.send(t.setpoint);
+                let sent_at = clock.now();
+                let sent = Instant::now();
+                if let Some(s) = t.status {
+                    link.send(s);
+                }
+                ticks += 1;
+                monitor.record(started - due, sent - due);
+                tick_lat.push(sent - due);
+                step_lat.push(stepped - started);
+                if let Some(e) = t.newest_encoder_at {
+                    enc_lat.push(clock.to_wall(sent_at.saturating_sub(e)));
+                }
+                *mode_ticks.entry(t.out.mode.as_str()).or_default() += 1;
+                if t.out.mode == Mode::Done {
+                    done_ticks += 1;
+                }
+                if cfg.exit_on_done && done_ticks >= DONE_TICKS {
+                    break EndCause::Done;
+                }
+            }
+            ev = link.next() => on_link_event(core, clock, ev),
+        }
+    };
+    let sup = core.supervisor();
+    RunSummary {
+        iface: link.name().to_string(),
+        ended_by,
+        ticks,
+        period_s: period.as_secs_f64(),
+        time_scale: clock.scale(),
+        clock_s: clock.now().as_secs_f64(),
+        final_mode: sup.mode(),
+        stop_reason: sup.stop_reason(),
+        cycle: sup.cycle(),
+        mode_ticks,
+        deadline: monitor.stats(),
+        latency: Latencies {
+            encoder_to_setpoint: Percentiles::of(&enc_lat),
+            tick_to_setpoint: Percentiles::of(&tick_lat),
+            step: Percentiles::of(&step_lat),
+        },
+        core: core.stats(),
+        codec: core.codec().stats().into(),
+        commands: sup.command_counters(),
+        inputs: sup.counters(),
+        link: link.stats(),
+    }
+}
+
+fn on_link_event(core: &mut RuntimeCore, clock: &ScaledClock, ev: LinkEvent) {
+    match ev {
+        LinkEvent::Frame { frame, kernel_time } => {
+            let at = kernel_time.map_or_else(|| clock.now(), |k| clock.from_kernel(k));
+            core.on_frame(&frame, at);
+        }
+        LinkEvent::Up => tracing::info!("CAN link up"),
+        LinkEvent::Down | LinkEvent::Error(_) | LinkEvent::Foreign => {}
+    }
+}
+
+#[cfg(test)]
+#[path = "supervise_tests.rs"]
+mod tests;

@@ -1,0 +1,267 @@
+//! The async loop of `benthic run` over the fake bus, closed around the vehicle node, on paused
+//! (virtual) tokio time: deterministic, and as fast as the CPU allows.
+use super::*;
+use crate::correction::Calibration;
+use crate::io::dbc::Codec;
+use crate::io::frame::{Decoded, MotorSetpoint, SurfaceCommand};
+use crate::io::socket::{FakeBusHandle, FakeOpener};
+use crate::io::values::ModeRequest;
+use crate::runtime::mission::{Mission, StartMode};
+use crate::runtime::vehicle::{VehicleConfig, VehicleSim};
+use crate::safety::SafetyConfig;
+use crate::scenario::Scenario;
+use crate::supervisor::ControllerChoice;
+
+fn mission(period: Option<Duration>) -> Mission {
+    let mut s = Scenario::builtin("case1").expect("builtin");
+    if period.is_some() {
+        s.mpc.np = 20;
+        s.mpc.nc = 10;
+    }
+    Mission::new(s, period, StartMode::Flying).expect("mission")
+}
+
+fn core(m: &Mission) -> RuntimeCore {
+    let sup = m
+        .supervisor(
+            ControllerChoice::MpcKf,
+            true,
+            &Calibration::paper_2024(),
+            &SafetyConfig::unattended(),
+            1.0,
+        )
+        .expect("supervisor");
+    RuntimeCore::new(Codec::embedded().expect("codec"), sup)
+}
+
+fn vehicle(m: Mission, cfg: VehicleConfig) -> VehicleSim {
+    let launch = m.launch_setpoints(&Calibration::paper_2024(), true);
+    VehicleSim::new(Codec::embedded().expect("codec"), m, launch, cfg).expect("sim")
+}
+
+/// What the simulated vehicle saw.
+struct Seen {
+    sim: VehicleSim,
+    /// (clock time, setpoint) of every setpoint frame.
+    setpoints: Vec<(Duration, MotorSetpoint)>,
+}
+
+/// Scripted events for the vehicle task.
+#[derive(Default)]
+struct Script {
+    down: Option<(Duration, Duration)>,
+    commands: Vec<(Duration, SurfaceCommand)>,
+    until: Duration,
+}
+
+/// The vehicle side of the fake bus: every 10 ms it takes what the runtime sent, advances the
+/// truth model and injects the sensor frames.
+async fn drive(
+    h: FakeBusHandle,
+    mut sim: VehicleSim,
+    clock: ScaledClock,
+    mut script: Script,
+) -> Seen {
+    let mut out = Vec::new();
+    let mut setpoints = Vec::new();
+    let mut ticker = tokio::time::interval(Duration::from_millis(10));
+    let mut up = true;
+    loop {
+        ticker.tick().await;
+        let now = clock.now();
+        if now >= script.until || sim.last_status() == Some(crate::io::frame::StatusMode::Done) {
+            break;
+        }
+        if let Some((d, u)) = script.down {
+            let want = !(now >= d && now < u);
+            if want != up {
+                h.set_up(want);
+                up = want;
+            }
+        }
+        for f in h.take_sent() {
+            if let Ok(Decoded::Setpoint(s)) = sim.codec().decode(&f, now) {
+                setpoints.push((now, s));
+            }
+            sim.on_frame(&f, now, &mut out);
+        }
+        sim.advance(now, &mut out);
+        while let Some(&(t, c)) = script.commands.first() {
+            if t > now {
+                break;
+            }
+            script.commands.remove(0);
+            if let Ok(f) = sim.codec().encode_command(&c) {
+                out.push(f);
+            }
+        }
+        for f in out.drain(..) {
+            if up {
+                h.inject(f);
+            }
+        }
+    }
+    Seen { sim, setpoints }
+}
+
+#[tokio::test(flavor = "current_thread", start_paused = true)]
+async fn idle_bus_still_gets_a_disabled_setpoint_and_a_status_every_tick() {
+    let m = mission(Some(Duration::from_millis(100)));
+    let mut c = core(&m);
+    let (opener, h) = FakeOpener::new();
+    let mut link = Link::new(opener, LinkConfig::default());
+    let clock = ScaledClock::new(1.0);
+    let cfg = RunConfig {
+        max_duration: Some(Duration::from_millis(995)),
+        ..RunConfig::default()
+    };
+    let s = supervise(&mut c, &mut link, &clock, &cfg, std::future::pending()).await;
+    assert_eq!(s.ended_by, EndCause::MaxDuration);
+    assert_eq!(s.ticks, 10, "t = 0, 0.1, ..., 0.9 s");
+    let sent = h.take_sent();
+    assert_eq!(sent.len(), 20, "setpoint + status per tick");
+    let codec = Codec::embedded().expect("codec");
+    for pair in sent.chunks(2) {
+        match codec.decode(&pair[0], Duration::ZERO) {
+            Ok(Decoded::Setpoint(sp)) => assert!(!sp.enable && sp.left_rad_s == 0.0),
+            other => panic!("setpoint first: {other:?}"),
+        }
+        assert!(matches!(
+            codec.decode(&pair[1], Duration::ZERO),
+            Ok(Decoded::Status(_))
+        ));
+    }
+    assert_eq!(s.final_mode, Mode::Standby);
+    assert_eq!(s.deadline.overruns, 0);
+}
+
+#[tokio::test(flavor = "current_thread", start_paused = true)]
+async fn case1_closed_loop_over_the_fake_bus_completes_in_the_corridor() {
+    let m = mission(None);
+    let mut c = core(&m);
+    let (opener, h) = FakeOpener::new();
+    let mut link = Link::new(opener, LinkConfig::default());
+    let clock = ScaledClock::new(1.0);
+    let cfg = RunConfig {
+        exit_on_done: true,
+        max_duration: Some(Duration::from_secs(120)),
+        ..RunConfig::default()
+    };
+    let script = Script {
+        until: Duration::from_secs(120),
+        ..Script::default()
+    };
+    let sim = vehicle(m, VehicleConfig::default());
+    let (s, seen) = tokio::join!(
+        supervise(&mut c, &mut link, &clock, &cfg, std::future::pending()),
+        drive(h, sim, clock, script)
+    );
+    assert_eq!((s.ended_by, s.final_mode), (EndCause::Done, Mode::Done));
+    let t = seen.sim.tracking();
+    eprintln!("fake-bus case1: max {:.3} m, rms {:.3} m", t.max_m, t.rms_m);
+    assert_eq!(seen.sim.deviations().len(), 100);
+    assert!(t.max_m <= 0.6, "{t:?}");
+    assert!(s.latency.encoder_to_setpoint.n >= 100);
+    assert_eq!((s.link.opens, s.link.downs), (1, 0));
+    assert_eq!(s.core.rejected + s.core.unknown_id, 0);
+}
+
+#[tokio::test(flavor = "current_thread", start_paused = true)]
+async fn encoder_silence_zeroes_setpoints_within_two_periods_of_the_timeout() {
+    let m = mission(Some(Duration::from_millis(100)));
+    let mut c = core(&m);
+    let (opener, h) = FakeOpener::new();
+    let mut link = Link::new(opener, LinkConfig::default());
+    let clock = ScaledClock::new(1.0);
+    let cfg = RunConfig {
+        max_duration: Some(Duration::from_secs(4)),
+        ..RunConfig::default()
+    };
+    let silence = Duration::from_secs(2);
+    let sim = vehicle(
+        m,
+        VehicleConfig {
+            silence_encoders_after: Some(silence),
+            ..VehicleConfig::default()
+        },
+    );
+    let script = Script {
+        until: Duration::from_secs(4),
+        ..Script::default()
+    };
+    let (s, seen) = tokio::join!(
+        supervise(&mut c, &mut link, &clock, &cfg, std::future::pending()),
+        drive(h, sim, clock, script)
+    );
+    let launched = seen.sim.launched_at().expect("launched");
+    // The last encoder frame left at launch + 1.98 s.
+    let last_encoder = launched + silence - Duration::from_millis(20);
+    let first_zero = seen
+        .setpoints
+        .iter()
+        .find(|(t, sp)| *t > last_encoder && sp.left_rad_s == 0.0 && sp.right_rad_s == 0.0)
+        .map(|(t, _)| *t)
+        .expect("a zero setpoint");
+    let timeout = Duration::from_millis(200);
+    let reaction = first_zero - (last_encoder + timeout);
+    eprintln!("encoder silence: zero setpoint {reaction:?} after the 200 ms timeout");
+    // Two periods, plus the vehicle task's 10 ms polling.
+    assert!(reaction <= Duration::from_millis(210), "{reaction:?}");
+    assert_eq!(s.stop_reason, Some(StopReason::EncoderTimeout));
+    assert_eq!(s.final_mode, Mode::Fault);
+}
+
+#[tokio::test(flavor = "current_thread", start_paused = true)]
+async fn interface_down_and_up_reconnects_and_tracking_resumes_on_command() {
+    let m = mission(Some(Duration::from_millis(100)));
+    let mut c = core(&m);
+    let (opener, h) = FakeOpener::new();
+    let mut link = Link::new(opener, LinkConfig::default());
+    let clock = ScaledClock::new(1.0);
+    let cfg = RunConfig {
+        max_duration: Some(Duration::from_secs(6)),
+        ..RunConfig::default()
+    };
+    let secs = Duration::from_secs_f64;
+    let cmd = |counter, mode_request| SurfaceCommand {
+        mode_request,
+        estop: false,
+        clear_estop: false,
+        counter,
+    };
+    let script = Script {
+        down: Some((secs(2.0), secs(2.5))),
+        commands: vec![
+            (secs(3.5), cmd(0, ModeRequest::Standby)),
+            (secs(3.6), cmd(1, ModeRequest::Track)),
+        ],
+        until: secs(6.0),
+    };
+    let sim = vehicle(m, VehicleConfig::default());
+    let (s, seen) = tokio::join!(
+        supervise(&mut c, &mut link, &clock, &cfg, std::future::pending()),
+        drive(h, sim, clock, script)
+    );
+    assert_eq!((s.link.downs, s.link.opens), (1, 2), "{:?}", s.link);
+    let after_up = seen
+        .setpoints
+        .iter()
+        .filter(|(t, _)| *t > secs(2.5) && *t < secs(3.5))
+        .count();
+    assert!(
+        after_up >= 8,
+        "setpoints resumed after the link came back: {after_up}"
+    );
+    assert!(
+        s.mode_ticks.get("fault").copied().unwrap_or(0) > 5,
+        "{:?}",
+        s.mode_ticks
+    );
+    assert_eq!(s.final_mode, Mode::Tracking, "resumed");
+    let resumed = seen
+        .setpoints
+        .iter()
+        .filter(|(t, sp)| *t > secs(3.7) && sp.enable)
+        .count();
+    assert!(resumed >= 15, "{resumed}");
+}

@@ -1,0 +1,361 @@
+//! `benthic vehicle-sim`: the truth model (Plant + Sensors of `src/sim`) as a CAN node. It
+//! consumes `MotorSetpoint` frames (CRC by the codec, rolling counter checked, a drive watchdog
+//! of 2.5 control periods like a real drive controller) and sends encoder, INS attitude, INS position and USBL
+//! frames when the sensors produce them, integrating the plant at 100 Hz on its own clock.
+//!
+//! Deviation (the closed-loop figure): truth-based, in this process, as `benthic sim` defines it
+//! — the true position against the reference sample of the same cycle. The cycle is the one the
+//! supervisor reports in each `SupervisorStatus`; the first status of cycle k (k = 1..=N) is
+//! compared with the truth integrated up to its arrival.
+//!
+//! Flying start (default, as `benthic sim`): the truth stands still (zero wheel speeds) until the
+//! first enabled setpoint arrives, then it is launched at the corrected reference wheel speeds of
+//! cycle 0 with fresh sensors, so that the truth's time 0 is the supervisor's cycle 0.
+
+use crate::correction::Calibration;
+use crate::inputs::{SensorInput, Stamped};
+use crate::io::dbc::Codec;
+use crate::io::frame::{CounterGuard, Decoded, RawFrame, StatusMode};
+use crate::metrics::{Deviation, TrackingMetrics};
+use crate::model::WheelSpeeds;
+use crate::runtime::mission::{Mission, StartMode};
+use crate::sim::plant::Plant;
+use crate::sim::runner::SUBSTEP;
+use crate::sim::sensors::Sensors;
+use crate::sim::{SimError, SpeedCurve};
+use serde::Serialize;
+use std::time::Duration;
+
+/// Options of the vehicle node.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VehicleConfig {
+    /// The drive stops if no valid setpoint arrives for this many control periods.
+    pub setpoint_timeout_periods: f64,
+    /// Fault injection: stop sending encoder frames this long after the launch.
+    pub silence_encoders_after: Option<Duration>,
+}
+
+impl Default for VehicleConfig {
+    fn default() -> Self {
+        Self {
+            setpoint_timeout_periods: 2.5,
+            silence_encoders_after: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct VehicleStats {
+    pub setpoints_accepted: u64,
+    pub setpoints_rejected_counter: u64,
+    pub setpoint_timeouts: u64,
+    pub statuses: u64,
+    pub frames_built: u64,
+    pub encoder_frames_suppressed: u64,
+    pub encode_failures: u64,
+    pub usbl_fixes: u64,
+    pub skipped_samples: u64,
+}
+
+pub struct VehicleSim {
+    codec: Codec,
+    mission: Mission,
+    launch: WheelSpeeds,
+    cfg: VehicleConfig,
+    setpoint_timeout: Duration,
+    plant: Plant,
+    sensors: Sensors,
+    /// Clock time of the plant's time 0 once it moves; `None` while a flying start waits.
+    t0: Option<Duration>,
+    /// Plant/sensor time reached.
+    local: Duration,
+    /// The sensors have been polled at local time 0.
+    polled: bool,
+    setpoint: WheelSpeeds,
+    enabled: bool,
+    guard: CounterGuard,
+    last_setpoint_at: Option<Duration>,
+    timed_out: bool,
+    devs: Vec<Option<Deviation>>,
+    cycle_high: usize,
+    last_cycle16: Option<u16>,
+    last_status: Option<StatusMode>,
+    stats: VehicleStats,
+    scratch: Vec<Stamped>,
+}
+
+fn plant_at(m: &Mission, wheels: WheelSpeeds) -> Result<Plant, SimError> {
+    let s = &m.scenario;
+    let truth = match s.truth.speed_curve {
+        SpeedCurve::Paper => Calibration::paper_2024(),
+        SpeedCurve::Nominal => Calibration::nominal(s.vehicle.wheel_radius_m),
+    };
+    Plant::new(
+        s.vehicle,
+        &s.truth,
+        Box::new(truth.left.clone()),
+        Box::new(truth.right.clone()),
+        m.start_pose(),
+        wheels,
+        s.seed,
+    )
+}
+
+impl VehicleSim {
+    /// `launch` are the motor setpoints of a flying start (see [`Mission::launch_setpoints`]).
+    pub fn new(
+        codec: Codec,
+        mission: Mission,
+        launch: WheelSpeeds,
+        cfg: VehicleConfig,
+    ) -> Result<Self, SimError> {
+        let s = &mission.scenario;
+        let plant = plant_at(&mission, WheelSpeeds::ZERO)?;
+        let sensors = Sensors::new(&s.sensors, s.vehicle, s.seed)?;
+        let t0 = match mission.start {
+            StartMode::Rest => Some(Duration::ZERO),
+            StartMode::Flying => None,
+        };
+        let n = s.cycles;
+        let periods = if cfg.setpoint_timeout_periods.is_finite() {
+            cfg.setpoint_timeout_periods.clamp(1.0, 100.0)
+        } else {
+            2.5
+        };
+        Ok(Self {
+            codec,
+            launch,
+            setpoint_timeout: s.period.mul_f64(periods),
+            cfg,
+            plant,
+            sensors,
+            t0,
+            local: Duration::ZERO,
+            polled: false,
+            setpoint: WheelSpeeds::ZERO,
+            enabled: false,
+            guard: CounterGuard::default(),
+            last_setpoint_at: None,
+            timed_out: false,
+            devs: vec![None; n + 1],
+            cycle_high: 0,
+            last_cycle16: None,
+            last_status: None,
+            stats: VehicleStats::default(),
+            scratch: Vec::with_capacity(64),
+            mission,
+        })
+    }
+
+    pub fn launched_at(&self) -> Option<Duration> {
+        match self.mission.start {
+            StartMode::Flying => self.t0,
+            StartMode::Rest => None,
+        }
+    }
+
+    pub fn last_status(&self) -> Option<StatusMode> {
+        self.last_status
+    }
+
+    pub fn stats(&self) -> VehicleStats {
+        self.stats
+    }
+
+    pub fn codec(&self) -> &Codec {
+        &self.codec
+    }
+
+    pub fn mission(&self) -> &Mission {
+        &self.mission
+    }
+
+    pub fn plant(&self) -> &Plant {
+        &self.plant
+    }
+
+    /// Deviations of cycles 1..=N seen so far.
+    pub fn deviations(&self) -> Vec<Deviation> {
+        self.devs.iter().skip(1).flatten().copied().collect()
+    }
+
+    pub fn tracking(&self) -> TrackingMetrics {
+        TrackingMetrics::from_deviations(&self.deviations())
+    }
+
+    fn origin(&self) -> Duration {
+        self.t0.unwrap_or_default()
+    }
+
+    /// Integrates the plant in 10 ms substeps up to `now` and appends the frames the sensors
+    /// produced (stamped for sending at `now`).
+    pub fn advance(&mut self, now: Duration, out: &mut Vec<RawFrame>) {
+        if self.enabled
+            && self
+                .last_setpoint_at
+                .is_some_and(|t| now.saturating_sub(t) > self.setpoint_timeout)
+        {
+            self.enabled = false;
+            if !self.timed_out {
+                self.timed_out = true;
+                self.stats.setpoint_timeouts += 1;
+                tracing::warn!("vehicle-sim: no valid setpoint, drive stopped");
+            }
+        }
+        let target = now.saturating_sub(self.origin());
+        let moving = self.t0.is_some();
+        if !self.polled {
+            self.polled = true;
+            self.sensors
+                .poll(Duration::ZERO, self.plant.state(), &mut self.scratch);
+        }
+        let u = if self.enabled {
+            self.setpoint
+        } else {
+            WheelSpeeds::ZERO
+        };
+        while self.local + SUBSTEP <= target {
+            if moving {
+                self.plant.step(u, SUBSTEP.as_secs_f64());
+            }
+            self.local += SUBSTEP;
+            self.sensors
+                .poll(self.local, self.plant.state(), &mut self.scratch);
+        }
+        self.flush(now, out);
+    }
+
+    fn flush(&mut self, now: Duration, out: &mut Vec<RawFrame>) {
+        let origin = self.origin();
+        let silence_from = self
+            .cfg
+            .silence_encoders_after
+            .filter(|_| self.t0.is_some());
+        for s in self.scratch.drain(..) {
+            if let SensorInput::Encoder { .. } = s.input
+                && silence_from.is_some_and(|t| s.received_at >= t)
+            {
+                self.stats.encoder_frames_suppressed += 1;
+                continue;
+            }
+            let input = shift(s.input, origin);
+            match self.codec.encode_sensor(&input, now) {
+                Ok(f) => {
+                    self.stats.frames_built += 1;
+                    out.push(f);
+                }
+                Err(_) => self.stats.encode_failures += 1,
+            }
+        }
+        let c = self.sensors.counters();
+        self.stats.usbl_fixes = c.usbl_fixes;
+        self.stats.skipped_samples = c.skipped_samples;
+    }
+
+    fn launch(&mut self, now: Duration, out: &mut Vec<RawFrame>) {
+        let s = &self.mission.scenario;
+        match (
+            plant_at(&self.mission, self.launch),
+            Sensors::new(&s.sensors, s.vehicle, s.seed),
+        ) {
+            (Ok(p), Ok(sensors)) => {
+                self.plant = p;
+                self.sensors = sensors;
+                self.t0 = Some(now);
+                self.local = Duration::ZERO;
+                self.polled = true;
+                tracing::info!(
+                    at_s = now.as_secs_f64(),
+                    "vehicle-sim: launched (flying start)"
+                );
+                self.sensors
+                    .poll(Duration::ZERO, self.plant.state(), &mut self.scratch);
+                self.flush(now, out);
+            }
+            (Err(e), _) | (_, Err(e)) => tracing::error!(error = %e, "vehicle-sim: launch failed"),
+        }
+    }
+
+    /// A frame received at `now` (after [`Self::advance`] to `now`).
+    pub fn on_frame(&mut self, f: &RawFrame, now: Duration, out: &mut Vec<RawFrame>) {
+        if self.codec.kind_of(f.id).is_none() {
+            return;
+        }
+        match self.codec.decode(f, now) {
+            Ok(Decoded::Setpoint(sp)) => {
+                if self.guard.check(sp.counter).is_err() {
+                    self.stats.setpoints_rejected_counter += 1;
+                    return;
+                }
+                self.stats.setpoints_accepted += 1;
+                self.last_setpoint_at = Some(now);
+                self.timed_out = false;
+                if sp.enable && self.t0.is_none() {
+                    self.advance(now, out);
+                    self.launch(now, out);
+                }
+                self.advance(now, out);
+                self.enabled = sp.enable;
+                self.setpoint = WheelSpeeds::new(sp.left_rad_s, sp.right_rad_s);
+            }
+            Ok(Decoded::Status(st)) => {
+                self.stats.statuses += 1;
+                self.last_status = Some(st.mode);
+                let cycle = self.unwrap_cycle(st.cycle);
+                if self.t0.is_some() && cycle >= 1 && cycle < self.devs.len() {
+                    self.advance(now, out);
+                    if self.devs[cycle].is_none() {
+                        let truth = self.plant.state().pose;
+                        let reference = self.mission.reference.pose(cycle);
+                        self.devs[cycle] = Some(Deviation::of(&truth, &reference));
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn unwrap_cycle(&mut self, c: u16) -> usize {
+        if let Some(last) = self.last_cycle16
+            && c < last
+            && last - c > 32_768
+        {
+            self.cycle_high += 65_536;
+        }
+        self.last_cycle16 = Some(c);
+        self.cycle_high + usize::from(c)
+    }
+}
+
+/// The input with its time of validity moved by `origin` (plant time → clock time).
+fn shift(input: SensorInput, origin: Duration) -> SensorInput {
+    match input {
+        SensorInput::InsPosition {
+            east_m,
+            north_m,
+            sigma_m,
+            valid_at,
+        } => SensorInput::InsPosition {
+            east_m,
+            north_m,
+            sigma_m,
+            valid_at: valid_at + origin,
+        },
+        SensorInput::UsblFix {
+            east_m,
+            north_m,
+            sigma_m,
+            valid_at,
+        } => SensorInput::UsblFix {
+            east_m,
+            north_m,
+            sigma_m,
+            valid_at: valid_at + origin,
+        },
+        other => other,
+    }
+}
+
+#[cfg(test)]
+#[path = "vehicle_tests.rs"]
+mod tests;

@@ -1,0 +1,419 @@
+//! Safety reactions of the supervisor core, closed around the truth-model plant and sensors at
+//! 10 Hz (deterministic: simulated time only).
+use super::*;
+use crate::inputs::SensorInput;
+use crate::io::frame::SurfaceCommand;
+use crate::io::values::ModeRequest;
+use crate::safety::StartPolicy;
+use crate::scenario::Scenario;
+use crate::sim::plant::Plant;
+use crate::sim::sensors::Sensors;
+
+const PERIOD: Duration = Duration::from_millis(100);
+const SUB: Duration = Duration::from_millis(10);
+
+struct Rig {
+    sup: Supervisor,
+    plant: Plant,
+    sensors: Sensors,
+    now: Duration,
+    inbox: Vec<Stamped>,
+    counter: u8,
+    /// Every input handed to the supervisor.
+    delivered: Vec<Stamped>,
+}
+
+fn scenario() -> Scenario {
+    let mut s = Scenario::builtin("case1").expect("builtin");
+    s.period = PERIOD;
+    s.cycles = 1000;
+    s.mpc.np = 20;
+    s.mpc.nc = 10;
+    s
+}
+
+fn rig(safety: Option<SafetyConfig>) -> Rig {
+    let s = scenario();
+    let reference = s.reference().expect("reference");
+    let u0 = reference.input(0);
+    let cfg = SupervisorConfig {
+        vehicle: s.vehicle,
+        period: s.period,
+        controller: ControllerChoice::MpcKf,
+        correction: true,
+        mpc: s.mpc.clone(),
+        nmpc: s.nmpc.clone(),
+        limits: s.input_limits(),
+        estimator: s.estimator,
+    };
+    let mut sup = Supervisor::new(cfg, reference, Calibration::paper_2024(), u0).expect("builds");
+    if let Some(c) = safety {
+        sup = sup.with_safety(&c).expect("valid safety");
+    }
+    let (l0, _) = sup.correct(Track::Left, u0.left_rad_s);
+    let (r0, _) = sup.correct(Track::Right, u0.right_rad_s);
+    let truth = Calibration::paper_2024();
+    let plant = Plant::new(
+        s.vehicle,
+        &s.truth,
+        Box::new(truth.left.clone()),
+        Box::new(truth.right.clone()),
+        s.path.start(),
+        WheelSpeeds::new(l0, r0),
+        s.seed,
+    )
+    .expect("plant");
+    let mut sensors = Sensors::new(&s.sensors, s.vehicle, s.seed).expect("sensors");
+    let mut inbox = Vec::new();
+    sensors.poll(Duration::ZERO, plant.state(), &mut inbox);
+    Rig {
+        sup,
+        plant,
+        sensors,
+        now: Duration::ZERO,
+        inbox,
+        counter: 0,
+        delivered: Vec::new(),
+    }
+}
+
+impl Rig {
+    fn command(
+        &mut self,
+        mode_request: ModeRequest,
+        estop: bool,
+        clear_estop: bool,
+    ) -> StampedCommand {
+        let c = StampedCommand {
+            received_at: self.now,
+            command: SurfaceCommand {
+                mode_request,
+                estop,
+                clear_estop,
+                counter: self.counter,
+            },
+        };
+        self.counter = (self.counter + 1) % 16;
+        c
+    }
+
+    /// One control tick with `commands`, then one period of plant and sensors; `keep` filters
+    /// what the sensors deliver (a dropped sensor).
+    fn tick(&mut self, commands: &[StampedCommand], keep: &dyn Fn(&Stamped) -> bool) -> StepOutput {
+        let inputs: Vec<Stamped> = self.inbox.drain(..).filter(|s| keep(s)).collect();
+        let out = self.sup.step_with(self.now, &inputs, commands);
+        self.delivered.extend_from_slice(&inputs);
+        for _ in 0..(PERIOD.as_millis() / SUB.as_millis()) {
+            let u = if out.drive_enabled {
+                out.setpoints
+            } else {
+                WheelSpeeds::ZERO
+            };
+            self.plant.step(u, SUB.as_secs_f64());
+            self.now += SUB;
+            self.sensors
+                .poll(self.now, self.plant.state(), &mut self.inbox);
+        }
+        out
+    }
+
+    fn run(&mut self, ticks: usize) -> StepOutput {
+        for _ in 1..ticks {
+            self.tick(&[], &all);
+        }
+        self.tick(&[], &all)
+    }
+}
+
+fn all(_: &Stamped) -> bool {
+    true
+}
+
+fn no_left_encoder(s: &Stamped) -> bool {
+    !matches!(
+        s.input,
+        SensorInput::Encoder {
+            track: Track::Left,
+            ..
+        }
+    )
+}
+
+fn no_attitude(s: &Stamped) -> bool {
+    !matches!(s.input, SensorInput::InsAttitude { .. })
+}
+
+fn no_fix(s: &Stamped) -> bool {
+    !matches!(
+        s.input,
+        SensorInput::InsPosition { .. } | SensorInput::UsblFix { .. }
+    )
+}
+
+fn is_zero(w: WheelSpeeds) -> bool {
+    w.left_rad_s == 0.0 && w.right_rad_s == 0.0
+}
+
+impl Rig {
+    /// Arrival time of the last delivered input that `keep` rejects.
+    fn last_dropped_kind(&self, keep: &dyn Fn(&Stamped) -> bool) -> Duration {
+        self.delivered
+            .iter()
+            .filter(|s| !keep(s))
+            .map(|s| s.received_at)
+            .max()
+            .unwrap_or_default()
+    }
+}
+
+/// Drops `keep`-rejected inputs after 3 s of tracking; returns (arrival of the last such input
+/// delivered, time of the first all-zero setpoint, the output then).
+fn silence(keep: &dyn Fn(&Stamped) -> bool) -> (Duration, Duration, StepOutput, Rig) {
+    let mut r = rig(None);
+    let out = r.run(30);
+    assert_eq!(out.mode, Mode::Tracking);
+    assert!(!is_zero(out.setpoints));
+    let t_last = r.last_dropped_kind(keep);
+    for _ in 0..20 {
+        let t = r.now;
+        let out = r.tick(&[], keep);
+        if is_zero(out.setpoints) {
+            return (t_last, t, out, r);
+        }
+    }
+    panic!("setpoints never reached zero");
+}
+
+#[test]
+fn encoder_silence_stops_to_zero_within_two_periods_of_the_timeout() {
+    let (t_last, t_zero, out, mut r) = silence(&no_left_encoder);
+    let timeout = Duration::from_secs_f64(SafetyConfig::default().encoder_timeout_s);
+    let late = t_zero.saturating_sub(t_last + timeout);
+    assert!(late <= 2 * PERIOD, "zero {late:?} after the timeout");
+    assert_eq!(out.stop_reason, Some(StopReason::EncoderTimeout));
+    assert!(out.faults.contains(FaultBits::ENCODER_TIMEOUT));
+    assert_eq!(out.mode, Mode::Fault, "at rest in the same tick");
+    assert!(!out.drive_enabled);
+    // Latched: encoders back, still a fault and zero.
+    let out = r.run(5);
+    assert_eq!(out.mode, Mode::Fault);
+    assert!(is_zero(out.setpoints));
+}
+
+#[test]
+fn ins_silence_stops_to_zero_within_two_periods_of_the_timeout() {
+    let (t_last, t_zero, out, _) = silence(&no_attitude);
+    let timeout = Duration::from_secs_f64(SafetyConfig::default().ins_timeout_s);
+    assert!(t_zero.saturating_sub(t_last + timeout) <= 2 * PERIOD);
+    assert_eq!(out.stop_reason, Some(StopReason::InsTimeout));
+    assert!(out.faults.contains(FaultBits::INS_TIMEOUT));
+}
+
+#[test]
+fn fast_stop_halves_then_zeroes() {
+    let mut r = rig(None);
+    let before = r.run(30).nominal;
+    let mut seen = Vec::new();
+    for _ in 0..6 {
+        let out = r.tick(&[], &no_left_encoder);
+        seen.push((out.mode, out.nominal));
+    }
+    let first = seen
+        .iter()
+        .position(|(m, _)| *m == Mode::Stopping)
+        .expect("a stop");
+    let half = seen[first].1;
+    assert!(
+        (half.left_rad_s - before.left_rad_s / 2.0).abs() < 0.2,
+        "{half:?} vs {before:?}"
+    );
+    assert!(is_zero(seen[first + 1].1), "{seen:?}");
+}
+
+#[test]
+fn position_outage_dead_reckons_for_the_configured_time_then_stops() {
+    let safety = SafetyConfig {
+        dead_reckoning_s: 3.0,
+        ..SafetyConfig::unattended()
+    };
+    let mut r = rig(Some(safety));
+    r.run(20);
+    let t_last = r.last_dropped_kind(&no_fix);
+    let mut stop_at = None;
+    for _ in 0..60 {
+        let t = r.now;
+        let out = r.tick(&[], &no_fix);
+        if out.mode != Mode::Tracking {
+            stop_at = Some((t, out));
+            break;
+        }
+    }
+    let (t, out) = stop_at.expect("stopped");
+    let dr = t - t_last;
+    assert!(
+        dr > Duration::from_secs(3) && dr <= Duration::from_millis(3100),
+        "dead-reckoned {dr:?}"
+    );
+    assert_eq!(out.mode, Mode::Stopping, "a ramp stop, not a fast one");
+    assert_eq!(out.stop_reason, Some(StopReason::PositionLost));
+    assert!(out.faults.contains(FaultBits::POSITION_STALE));
+    assert!(!is_zero(out.setpoints));
+}
+
+#[test]
+fn estop_zeroes_at_the_next_tick_latches_and_clears_by_command() {
+    let mut r = rig(None);
+    r.run(20);
+    let c = r.command(ModeRequest::None, true, false);
+    let out = r.tick(&[c], &all);
+    assert!(is_zero(out.setpoints) && !out.drive_enabled);
+    assert_eq!(out.mode, Mode::Fault);
+    assert!(out.faults.contains(FaultBits::ESTOP));
+    assert!(r.sup.estop_latched());
+    for req in [ModeRequest::None, ModeRequest::Track, ModeRequest::Standby] {
+        let c = r.command(req, false, false);
+        let out = r.tick(&[c], &all);
+        assert_eq!(out.mode, Mode::Fault, "{req:?}");
+        assert!(is_zero(out.setpoints));
+    }
+    let c = r.command(ModeRequest::None, false, true);
+    assert_eq!(r.tick(&[c], &all).mode, Mode::Standby);
+    let c = r.command(ModeRequest::Track, false, false);
+    let out = r.tick(&[c], &all);
+    assert_eq!(out.mode, Mode::Tracking);
+    assert!(!is_zero(out.setpoints));
+    assert_eq!(r.sup.command_counters().estops, 1);
+}
+
+#[test]
+fn repeated_stale_and_old_commands_are_ignored() {
+    let mut r = rig(None);
+    r.run(40);
+    let ok = r.command(ModeRequest::None, false, false);
+    r.tick(&[ok], &all);
+    let mut repeat = ok;
+    repeat.received_at = r.now;
+    repeat.command.estop = true;
+    let mut back = repeat;
+    back.command.counter = (ok.command.counter + 15) % 16;
+    let out = r.tick(&[repeat], &all);
+    assert_eq!(out.mode, Mode::Tracking, "repeated counter ignored");
+    // A stale counter resynchronises the guard (see CounterGuard), so it is sent alone.
+    let out = r.tick(&[back], &all);
+    assert_eq!(out.mode, Mode::Tracking, "stale counter ignored");
+    let mut old = r.command(ModeRequest::None, true, false);
+    old.command.counter = (back.command.counter + 1) % 16;
+    old.received_at = r.now.saturating_sub(Duration::from_secs(3));
+    let out = r.tick(&[old], &all);
+    assert_eq!(out.mode, Mode::Tracking, "3 s old command ignored");
+    let c = r.sup.command_counters();
+    assert_eq!(
+        (c.accepted, c.repeated, c.stale_counter, c.too_old),
+        (1, 1, 1, 1)
+    );
+}
+
+#[test]
+fn command_start_waits_for_track_and_starts_the_route_clock_there() {
+    let mut r = rig(Some(SafetyConfig::default()));
+    let out = r.run(5);
+    assert_eq!(out.mode, Mode::Standby);
+    assert!(is_zero(out.setpoints) && !out.drive_enabled);
+    assert_eq!(out.cycle, 0);
+    let c = r.command(ModeRequest::Track, false, false);
+    let out = r.tick(&[c], &all);
+    assert_eq!((out.mode, out.cycle), (Mode::Tracking, 0));
+    // The flying start: the first move starts from the initial wheel speeds, not from zero.
+    assert!(out.nominal.left_rad_s > 1.0, "{:?}", out.nominal);
+    let c = r.command(ModeRequest::Track, false, false);
+    assert_eq!(r.tick(&[c], &all).cycle, 1);
+}
+
+#[test]
+fn link_loss_finishes_the_segment_then_holds_and_track_resumes() {
+    let safety = SafetyConfig {
+        start: StartPolicy::Auto,
+        link_timeout_s: 2.0,
+        ..SafetyConfig::default()
+    };
+    let mut r = rig(Some(safety));
+    r.sup = std::mem::replace(&mut r.sup, dummy()).with_segment_ends(vec![80, 500]);
+    for _ in 0..10 {
+        let c = r.command(ModeRequest::Track, false, false);
+        r.tick(&[c], &all);
+    }
+    // Link silent from here (t = 1 s): lost after 2 s, at cycle ~30; hold at cycle 80.
+    let mut held = None;
+    for _ in 0..200 {
+        let out = r.tick(&[], &all);
+        if out.cycle < 80 {
+            assert!(out.mode.is_driving(), "cycle {}: {:?}", out.cycle, out.mode);
+        }
+        if out.cycle > 40 {
+            assert!(out.faults.contains(FaultBits::COMMAND_TIMEOUT));
+        }
+        if out.mode == Mode::Standby {
+            held = Some(out);
+            break;
+        }
+    }
+    let held = held.expect("held");
+    assert!(is_zero(held.setpoints));
+    assert_eq!(r.sup.command_counters().link_losses, 1);
+    let frozen = held.cycle;
+    let out = r.run(10);
+    assert_eq!(
+        (out.mode, out.cycle),
+        (Mode::Standby, frozen),
+        "route clock paused"
+    );
+    // The restarted surface sender is accepted from its first frame (counter reset).
+    r.counter = 9;
+    let c = r.command(ModeRequest::Track, false, false);
+    let out = r.tick(&[c], &all);
+    assert_eq!((out.mode, out.cycle), (Mode::Tracking, frozen));
+    assert!(!out.faults.contains(FaultBits::COMMAND_TIMEOUT));
+}
+
+fn dummy() -> Supervisor {
+    rig(None).sup
+}
+
+#[test]
+fn with_safety_rejects_a_command_age_below_the_period() {
+    let s = SafetyConfig {
+        command_max_age_s: 0.05,
+        ..SafetyConfig::default()
+    };
+    let e = rig(None).sup.with_safety(&s).err().expect("rejected");
+    assert!(e.to_string().contains("command_max_age_s"), "{e}");
+    let bad = SafetyConfig {
+        dead_reckoning_s: -1.0,
+        ..SafetyConfig::default()
+    };
+    assert!(rig(None).sup.with_safety(&bad).is_err());
+}
+
+#[test]
+fn hold_request_ramps_down_at_the_rate_limit() {
+    let mut r = rig(None);
+    let u = r.run(20).nominal;
+    let c = r.command(ModeRequest::Hold, false, false);
+    let out = r.tick(&[c], &all);
+    assert_eq!(
+        (out.mode, out.stop_reason),
+        (Mode::Stopping, Some(StopReason::Hold))
+    );
+    let d = scenario().input_limits().du_max_rad_s;
+    assert!((u.left_rad_s - out.nominal.left_rad_s - d).abs() < 1e-9);
+    assert!(out.drive_enabled);
+}
+
+#[test]
+fn hold_cycle_is_the_next_segment_end() {
+    assert_eq!(hold_cycle(&[10, 20], 5), 10);
+    assert_eq!(hold_cycle(&[10, 20], 10), 10);
+    assert_eq!(hold_cycle(&[10, 20], 15), 20);
+    assert_eq!(hold_cycle(&[10, 20], 25), 25);
+    assert_eq!(hold_cycle(&[], 7), 7);
+}

@@ -1,0 +1,204 @@
+//! The supervisor's watchdogs (sensor, position-fix and surface-link silence, on the times passed
+//! into `step`) and its gate for surface commands (rolling counter, age).
+
+use crate::inputs::Track;
+use crate::io::frame::{CounterGuard, SurfaceCommand};
+use crate::io::values::ModeRequest;
+use crate::safety::{CommandEvents, SafetyConfig};
+use serde::Serialize;
+use std::time::Duration;
+
+/// A surface command stamped with its arrival time (CRC already checked by the codec).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StampedCommand {
+    pub received_at: Duration,
+    pub command: SurfaceCommand,
+}
+
+/// What the supervisor did with surface commands.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct CommandCounters {
+    pub accepted: u64,
+    pub repeated: u64,
+    /// Counter went backwards (a delayed or replayed frame).
+    pub stale_counter: u64,
+    pub jumped: u64,
+    /// Older than `command_max_age_s` when its tick came.
+    pub too_old: u64,
+    pub estops: u64,
+    pub link_losses: u64,
+}
+
+/// Ages of the watched inputs at one tick, as booleans for the mode machine.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct WatchStatus {
+    pub encoders_seen: bool,
+    pub attitude_seen: bool,
+    pub encoder_timeout: bool,
+    pub ins_timeout: bool,
+    pub position_lost: bool,
+    pub link_lost: bool,
+}
+
+fn secs(s: f64) -> Duration {
+    Duration::from_secs_f64(s.max(0.0))
+}
+
+pub(crate) struct Watchdogs {
+    encoder_timeout: Duration,
+    ins_timeout: Duration,
+    dead_reckoning: Duration,
+    link_timeout: Option<Duration>,
+    /// First tick: inputs never seen are aged from here.
+    epoch: Option<Duration>,
+    encoder: [Option<Duration>; 2],
+    attitude: Option<Duration>,
+    fix: Option<Duration>,
+    command: Option<Duration>,
+    link_lost: bool,
+}
+
+impl Watchdogs {
+    pub fn new(cfg: &SafetyConfig) -> Self {
+        Self {
+            encoder_timeout: secs(cfg.encoder_timeout_s),
+            ins_timeout: secs(cfg.ins_timeout_s),
+            dead_reckoning: secs(cfg.dead_reckoning_s),
+            link_timeout: (cfg.link_timeout_s > 0.0).then(|| secs(cfg.link_timeout_s)),
+            epoch: None,
+            encoder: [None; 2],
+            attitude: None,
+            fix: None,
+            command: None,
+            link_lost: false,
+        }
+    }
+
+    pub fn saw_encoder(&mut self, track: Track, t: Duration) {
+        let i = match track {
+            Track::Left => 0,
+            Track::Right => 1,
+        };
+        self.encoder[i] = Some(t);
+    }
+
+    pub fn saw_attitude(&mut self, t: Duration) {
+        self.attitude = Some(t);
+    }
+
+    pub fn saw_fix(&mut self, t: Duration) {
+        self.fix = Some(t);
+    }
+
+    pub fn saw_command(&mut self, t: Duration) {
+        self.command = Some(t);
+    }
+
+    /// Evaluates every watchdog at `now`. `link_lost` is true on the tick the link is first
+    /// found lost and stays true until a command is accepted again.
+    pub fn check(&mut self, now: Duration) -> (WatchStatus, bool) {
+        let epoch = *self.epoch.get_or_insert(now);
+        let stale = |seen: Option<Duration>, limit: Duration| {
+            now.saturating_sub(seen.unwrap_or(epoch)) > limit
+        };
+        let link_now = self
+            .link_timeout
+            .is_some_and(|limit| stale(self.command, limit));
+        let newly_lost = link_now && !self.link_lost;
+        if newly_lost {
+            tracing::warn!(
+                last_command = ?self.command,
+                "surface link lost: finishing the segment, then holding"
+            );
+        } else if self.link_lost && !link_now {
+            tracing::warn!("surface link restored");
+        }
+        self.link_lost = link_now;
+        let status = WatchStatus {
+            encoders_seen: self.encoder.iter().all(Option::is_some),
+            attitude_seen: self.attitude.is_some(),
+            encoder_timeout: self.encoder.iter().any(|e| stale(*e, self.encoder_timeout)),
+            ins_timeout: stale(self.attitude, self.ins_timeout),
+            position_lost: stale(self.fix, self.dead_reckoning),
+            link_lost: link_now,
+        };
+        (status, newly_lost)
+    }
+}
+
+/// Rolling-counter and age check of surface commands, folding the accepted ones of a tick.
+pub(crate) struct CommandGate {
+    guard: CounterGuard,
+    max_age: Duration,
+    counters: CommandCounters,
+}
+
+impl CommandGate {
+    pub fn new(cfg: &SafetyConfig) -> Self {
+        Self {
+            // `validate` keeps the delta in 1..=7, the only values `CounterGuard::new` rejects.
+            guard: CounterGuard::new(cfg.counter_max_delta).unwrap_or_default(),
+            max_age: secs(cfg.command_max_age_s),
+            counters: CommandCounters::default(),
+        }
+    }
+
+    pub fn counters(&self) -> CommandCounters {
+        self.counters
+    }
+
+    /// After a link loss a restarted surface sender must be accepted from its first frame.
+    pub fn link_lost(&mut self) {
+        self.counters.link_losses += 1;
+        self.guard.reset();
+    }
+
+    /// Checks `commands` in arrival order; the accepted ones refresh the link watchdog.
+    pub fn fold(
+        &mut self,
+        now: Duration,
+        commands: &[StampedCommand],
+        watch: &mut Watchdogs,
+    ) -> CommandEvents {
+        let mut ev = CommandEvents::default();
+        for c in commands {
+            let before = self.guard.stats();
+            if self.guard.check(c.command.counter).is_err() {
+                let after = self.guard.stats();
+                self.counters.repeated += after.repeated - before.repeated;
+                self.counters.stale_counter += after.stale - before.stale;
+                self.counters.jumped += after.jumped - before.jumped;
+                continue;
+            }
+            let age = now.saturating_sub(c.received_at);
+            if age > self.max_age {
+                self.counters.too_old += 1;
+                tracing::warn!(age_s = age.as_secs_f64(), "stale surface command rejected");
+                continue;
+            }
+            self.counters.accepted += 1;
+            watch.saw_command(c.received_at);
+            let cmd = c.command;
+            if cmd.estop {
+                self.counters.estops += 1;
+                ev.estop = true;
+            } else if cmd.clear_estop {
+                ev.clear_estop = true;
+            }
+            if cmd.mode_request != ModeRequest::None {
+                ev.request = Some(cmd.mode_request);
+            }
+        }
+        ev
+    }
+}
+
+/// The stop cycle for a link loss found at `cycle`: the end of the segment being driven, or
+/// `cycle` itself when no segment ends are known.
+pub(crate) fn hold_cycle(segment_ends: &[usize], cycle: usize) -> usize {
+    segment_ends
+        .iter()
+        .copied()
+        .find(|&e| e >= cycle)
+        .unwrap_or(cycle)
+}

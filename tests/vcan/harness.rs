@@ -1,0 +1,364 @@
+//! The vcan test harness: per-test vcan interfaces, the `benthic` processes, a frame sniffer
+//! with kernel timestamps and a surface node that sends commands.
+
+use benthic::io::dbc::{Codec, MessageKind};
+use benthic::io::frame::{Decoded, MotorSetpoint, RawFrame, StatusMode, SurfaceCommand};
+use benthic::io::socket::{BusEvent, from_can_frame, to_can_frame};
+use benthic::io::values::ModeRequest;
+use serde_json::Value;
+use socketcan::{CanSocket, Socket, SocketOptions};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime};
+
+pub const BIN: &str = env!("CARGO_BIN_EXE_benthic");
+pub const CASE1_10HZ: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/case1-10hz.toml");
+
+pub fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot run ip: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!(
+            "ip {}: {}",
+            args.join(" "),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ))
+    }
+}
+
+/// A vcan interface for one test, deleted on drop.
+pub struct Vcan(String);
+
+impl Vcan {
+    pub fn new(name: &str) -> Self {
+        let _ = ip(&["link", "del", "dev", name]);
+        if let Err(e) = ip(&["link", "add", "dev", name, "type", "vcan"])
+            .and_then(|()| ip(&["link", "set", "up", name]))
+        {
+            panic!(
+                "cannot create {name} ({e}). These tests need kernel vcan: run them with \
+                 scripts/vcan/test.sh (natively or in a UML guest)"
+            );
+        }
+        Self(name.to_string())
+    }
+
+    pub fn set_up(&self, up: bool) {
+        let state = if up { "up" } else { "down" };
+        if let Err(e) = ip(&["link", "set", state, &self.0]) {
+            panic!("{e}");
+        }
+    }
+}
+
+impl Drop for Vcan {
+    fn drop(&mut self) {
+        let _ = ip(&["link", "del", "dev", &self.0]);
+    }
+}
+
+pub fn codec() -> Codec {
+    Codec::embedded().expect("embedded DBC")
+}
+
+pub fn id_of(kind: MessageKind) -> u16 {
+    codec().message(kind).id
+}
+
+/// A child process that is killed if the test panics before collecting it.
+pub struct Proc {
+    child: Option<Child>,
+    what: &'static str,
+}
+
+impl Proc {
+    pub fn spawn(what: &'static str, args: &[String]) -> Self {
+        let child = Command::new(BIN)
+            .args(args)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {BIN}: {e}"));
+        Self {
+            child: Some(child),
+            what,
+        }
+    }
+
+    pub fn signal(&self, sig: &str) {
+        if let Some(c) = &self.child {
+            let _ = Command::new("kill")
+                .args([sig, &c.id().to_string()])
+                .status();
+        }
+    }
+
+    /// Waits (at most `timeout`), then parses the JSON summary on stdout.
+    pub fn json(mut self, timeout: Duration) -> Value {
+        let Some(mut child) = self.child.take() else {
+            panic!("{}: already collected", self.what);
+        };
+        let t0 = Instant::now();
+        loop {
+            match child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if t0.elapsed() > timeout => {
+                    let _ = child.kill();
+                    let out = child.wait_with_output().expect("output");
+                    panic!(
+                        "{} did not finish in {timeout:?}; stderr:\n{}",
+                        self.what,
+                        String::from_utf8_lossy(&out.stderr)
+                    );
+                }
+                Ok(None) => std::thread::sleep(Duration::from_millis(20)),
+                Err(e) => panic!("{}: {e}", self.what),
+            }
+        }
+        let out = child.wait_with_output().expect("output");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{} failed: {stderr}", self.what);
+        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+            panic!(
+                "{}: no JSON summary ({e}); stdout {:?}; stderr:\n{stderr}",
+                self.what,
+                String::from_utf8_lossy(&out.stdout)
+            )
+        })
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(c) = &mut self.child {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+pub fn args(list: &[&str]) -> Vec<String> {
+    list.iter().map(|s| s.to_string()).collect()
+}
+
+/// A frame captured by the sniffer: kernel receive time (wall) and the frame.
+#[derive(Clone, Copy, Debug)]
+pub struct Seen {
+    pub at: SystemTime,
+    pub frame: RawFrame,
+}
+
+/// Records every frame on an interface in a thread; survives the interface going down.
+pub struct Sniffer {
+    frames: Arc<Mutex<Vec<Seen>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+pub fn open_sniffer(iface: &str) -> Option<CanSocket> {
+    let s = CanSocket::open(iface).ok()?;
+    s.set_recv_timestamp(true).ok()?;
+    s.set_read_timeout(Duration::from_millis(20)).ok()?;
+    Some(s)
+}
+
+impl Sniffer {
+    pub fn start(iface: &str) -> Self {
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (f, st, name) = (frames.clone(), stop.clone(), iface.to_string());
+        let mut sock = open_sniffer(iface);
+        assert!(sock.is_some(), "sniffer cannot open {iface}");
+        let thread = std::thread::spawn(move || {
+            while !st.load(Ordering::Relaxed) {
+                let Some(s) = &sock else {
+                    std::thread::sleep(Duration::from_millis(10));
+                    sock = open_sniffer(&name);
+                    continue;
+                };
+                match s.read_frame_with_timestamps() {
+                    Ok((cf, ts)) => {
+                        if let BusEvent::Frame { frame, .. } = from_can_frame(&cf, None) {
+                            let at = ts.socket.unwrap_or_else(SystemTime::now);
+                            if let Ok(mut v) = f.lock() {
+                                v.push(Seen { at, frame });
+                            }
+                        }
+                    }
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                        ) => {}
+                    Err(_) => sock = None,
+                }
+            }
+        });
+        Self {
+            frames,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    pub fn frames(&self) -> Vec<Seen> {
+        self.frames.lock().map(|v| v.clone()).unwrap_or_default()
+    }
+
+    pub fn len(&self) -> usize {
+        self.frames.lock().map(|v| v.len()).unwrap_or(0)
+    }
+
+    /// Waits until `pred` holds for a frame at index `from` or later and returns its index.
+    pub fn wait_for(
+        &self,
+        what: &str,
+        from: usize,
+        timeout: Duration,
+        pred: impl Fn(&Seen) -> bool,
+    ) -> usize {
+        let t0 = Instant::now();
+        let mut scanned = from;
+        loop {
+            let found = self.frames.lock().ok().and_then(|v| {
+                let hit = v.iter().skip(scanned).position(&pred).map(|i| scanned + i);
+                scanned = scanned.max(v.len());
+                hit
+            });
+            if let Some(i) = found {
+                return i;
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "{what}: not seen within {timeout:?}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Sniffer {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+pub fn setpoint_of(f: &RawFrame) -> Option<MotorSetpoint> {
+    match codec().decode(f, Duration::ZERO) {
+        Ok(Decoded::Setpoint(s)) => Some(s),
+        _ => None,
+    }
+}
+
+pub fn status_mode_of(f: &RawFrame) -> Option<StatusMode> {
+    match codec().decode(f, Duration::ZERO) {
+        Ok(Decoded::Status(s)) => Some(s.mode),
+        _ => None,
+    }
+}
+
+pub fn is_zero(s: &MotorSetpoint) -> bool {
+    s.left_rad_s == 0.0 && s.right_rad_s == 0.0 && !s.enable
+}
+
+pub fn tracking(s: &Seen) -> bool {
+    setpoint_of(&s.frame).is_some_and(|sp| sp.enable && sp.left_rad_s > 0.5)
+}
+
+/// Sends frames from the test, as the surface (or a misbehaving node) would.
+pub struct Surface {
+    sock: CanSocket,
+    codec: Codec,
+}
+
+impl Surface {
+    pub fn open(iface: &str) -> Self {
+        Self {
+            sock: CanSocket::open(iface).expect("surface socket"),
+            codec: codec(),
+        }
+    }
+
+    pub fn raw(&self, f: &RawFrame) -> SystemTime {
+        let cf = to_can_frame(f).expect("standard id");
+        self.sock.write_frame(&cf).expect("sent");
+        SystemTime::now()
+    }
+
+    pub fn command(&self, counter: u8, req: ModeRequest, estop: bool, clear: bool) -> RawFrame {
+        self.codec
+            .encode_command(&SurfaceCommand {
+                mode_request: req,
+                estop,
+                clear_estop: clear,
+                counter,
+            })
+            .expect("encodes")
+    }
+}
+
+pub fn wall(a: SystemTime, b: SystemTime) -> Duration {
+    b.duration_since(a).unwrap_or(Duration::ZERO)
+}
+
+/// A safety file with 1 s sensor timeouts, for tests that are not about them: the UML guest has
+/// one CPU shared by both processes and stalls of tens of ms (wall), which at `--time-scale K`
+/// become K times as long on the processes' clocks.
+pub fn relaxed_safety() -> String {
+    let p = std::env::temp_dir().join(format!("benthic-vcan-safety-{}.toml", std::process::id()));
+    std::fs::write(
+        &p,
+        "start = \"auto\"\nencoder_timeout_s = 1.0\nins_timeout_s = 1.0\n",
+    )
+    .expect("temp file");
+    p.display().to_string()
+}
+
+/// `run` on the 10 Hz Case 1 at `k`× with auto-start, and the vehicle beside it.
+pub fn loop_10hz(
+    iface: &str,
+    k: &str,
+    safety: Option<&str>,
+    extra_vehicle: &[&str],
+) -> (Proc, Proc) {
+    let mut v = args(&[
+        "vehicle-sim",
+        "--iface",
+        iface,
+        "--scenario",
+        CASE1_10HZ,
+        "--time-scale",
+        k,
+        "--max-duration-s",
+        "200",
+    ]);
+    v.extend(args(extra_vehicle));
+    let vehicle = Proc::spawn("vehicle-sim", &v);
+    std::thread::sleep(Duration::from_millis(200));
+    let mut r = args(&[
+        "run",
+        "--iface",
+        iface,
+        "--scenario",
+        CASE1_10HZ,
+        "--time-scale",
+        k,
+        "--auto-start",
+        "--max-duration-s",
+        "200",
+    ]);
+    if let Some(f) = safety {
+        r.extend(args(&["--safety", f]));
+    }
+    let run = Proc::spawn("run", &r);
+    (run, vehicle)
+}
