@@ -247,7 +247,15 @@ impl InputLimits {
     /// the controllers' exhausted path and the supervisor's stop ramp.
     pub fn decelerate(&self, u: crate::model::WheelSpeeds) -> crate::model::WheelSpeeds {
         let du = self.du_max_rad_s;
-        let toward_zero = |v: f64| v - v.clamp(-du, du);
+        // A non-finite command (a corrupted previous output) stops at once rather than
+        // propagating NaN into the setpoint frames.
+        let toward_zero = |v: f64| {
+            if v.is_finite() {
+                v - v.clamp(-du, du)
+            } else {
+                0.0
+            }
+        };
         crate::model::WheelSpeeds::new(toward_zero(u.left_rad_s), toward_zero(u.right_rad_s))
     }
 
