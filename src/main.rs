@@ -88,7 +88,7 @@ struct MissionArgs {
 struct RunArgs {
     #[command(flatten)]
     mission: MissionArgs,
-    /// mpc | mpc-kf | mpc-akf | nmpc | nmpc-rti
+    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti
     #[arg(long, default_value = "mpc-kf")]
     controller: String,
     /// Safety configuration TOML (timeouts, start policy; see docs/can.md).
@@ -150,7 +150,7 @@ struct SimArgs {
     /// Scenario TOML file, or the name of a built-in (case1, two-turn).
     #[arg(long, default_value = "case1")]
     scenario: String,
-    /// mpc | mpc-kf | mpc-akf | nmpc | nmpc-rti | paper (the first three) | all
+    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti | paper (the first three) | all
     #[arg(long, default_value = "all")]
     controller: String,
     /// Run only without the wheel-speed correction (default: with and without).
@@ -383,7 +383,7 @@ fn run_on_can(args: RunArgs) -> Result<()> {
     let a = &args.mission;
     let controller = ControllerChoice::parse(&args.controller).with_context(|| {
         format!(
-            "unknown --controller {:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti",
+            "unknown --controller {:?}; allowed: mpc, mpc-kf, mpc-akf, mpc-akf-d, nmpc, nmpc-rti",
             args.controller
         )
     })?;
@@ -463,7 +463,7 @@ fn sim(args: SimArgs) -> Result<()> {
         s => match ControllerChoice::parse(s) {
             Some(c) => vec![c],
             None => bail!(
-                "unknown --controller {s:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti, all, paper"
+                "unknown --controller {s:?}; allowed: mpc, mpc-kf, mpc-akf, mpc-akf-d, nmpc, nmpc-rti, all, paper"
             ),
         },
     };

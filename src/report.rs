@@ -162,6 +162,12 @@ fn write_csv(path: &Path, r: &RunResult) -> Result<(), ReportError> {
         "mode",
         "step_time_s",
         "iterations",
+        "est_current_east_mps",
+        "est_current_north_mps",
+        "est_slip_left",
+        "est_slip_right",
+        "true_current_east_mps",
+        "true_current_north_mps",
     ])
     .map_err(err)?;
     for c in &r.records {
@@ -169,6 +175,8 @@ fn write_csv(path: &Path, r: &RunResult) -> Result<(), ReportError> {
             .estimate
             .unwrap_or(crate::model::Pose::new(f64::NAN, f64::NAN, f64::NAN));
         let f = |v: f64| format!("{v:.6}");
+        // Empty where the controller estimates no disturbance.
+        let opt = |v: Option<f64>| v.map_or_else(String::new, f);
         w.write_record([
             c.cycle.to_string(),
             f(c.t_s),
@@ -193,6 +201,12 @@ fn write_csv(path: &Path, r: &RunResult) -> Result<(), ReportError> {
             c.mode.as_str().to_string(),
             format!("{:.9}", c.step_time_s),
             c.iterations.to_string(),
+            opt(c.disturbance.map(|d| d.current_east_mps)),
+            opt(c.disturbance.map(|d| d.current_north_mps)),
+            opt(c.disturbance.map(|d| d.slip_left)),
+            opt(c.disturbance.map(|d| d.slip_right)),
+            f(c.current_true_mps[0]),
+            f(c.current_true_mps[1]),
         ])
         .map_err(err)?;
     }

@@ -7,11 +7,13 @@
 
 use crate::control::mpc::LtvMpc;
 use crate::control::{
-    ControlError, ControlOutput, Controller, InputLimits, MpcConfig, Nmpc, NmpcConfig, NmpcRti,
-    ReferenceWindow, SolveOutcome,
+    ControlError, ControlOutput, Controller, Disturbance, InputLimits, MpcConfig, Nmpc, NmpcConfig,
+    NmpcRti, ReferenceWindow, SolveOutcome,
 };
 use crate::correction::{Calibration, CorrectionFlag};
-use crate::estimate::{EstimateError, EstimatorConfig, EstimatorKind, PoseFilter};
+use crate::estimate::{
+    DisturbanceEstimate, EstimateError, EstimatorConfig, EstimatorKind, PoseFilter,
+};
 use crate::inputs::{Stamped, Track};
 use crate::io::values::FaultBits;
 use crate::model::{BodyRates, Pose, VehicleParams, WheelSpeeds};
@@ -48,13 +50,18 @@ pub enum ControllerChoice {
     /// Real-time-iteration NMPC: one SQP step per cycle, warm-started by shifting.
     #[serde(rename = "nmpc-rti")]
     NmpcRti,
+    /// Offset-free MPC: the AKF also estimates the ocean current and each track's slip, and the
+    /// MPC predicts with them.
+    #[serde(rename = "mpc-akf-d")]
+    MpcAkfD,
 }
 
 impl ControllerChoice {
-    pub const ALL: [ControllerChoice; 5] = [
+    pub const ALL: [ControllerChoice; 6] = [
         Self::Mpc,
         Self::MpcKf,
         Self::MpcAkf,
+        Self::MpcAkfD,
         Self::Nmpc,
         Self::NmpcRti,
     ];
@@ -68,6 +75,7 @@ impl ControllerChoice {
             Self::MpcAkf => "mpc-akf",
             Self::Nmpc => "nmpc",
             Self::NmpcRti => "nmpc-rti",
+            Self::MpcAkfD => "mpc-akf-d",
         }
     }
 
@@ -79,6 +87,7 @@ impl ControllerChoice {
             Self::MpcAkf => "MPC+AKF",
             Self::Nmpc => "NMPC",
             Self::NmpcRti => "NMPC-RTI",
+            Self::MpcAkfD => "MPC+AKF+d",
         }
     }
 
@@ -86,8 +95,13 @@ impl ControllerChoice {
         match self {
             Self::Mpc | Self::Nmpc | Self::NmpcRti => None,
             Self::MpcKf => Some(EstimatorKind::Kalman),
-            Self::MpcAkf => Some(EstimatorKind::Adaptive),
+            Self::MpcAkf | Self::MpcAkfD => Some(EstimatorKind::Adaptive),
         }
+    }
+
+    /// Whether the estimator carries disturbance states that the MPC predicts with.
+    pub fn estimates_disturbance(self) -> bool {
+        matches!(self, Self::MpcAkfD)
     }
 
     pub fn parse(s: &str) -> Option<Self> {
@@ -156,6 +170,8 @@ pub struct StepOutput {
     pub faults: FaultBits,
     /// The drive may move (tracking or ramping down); false at rest, in a fault and on e-stop.
     pub drive_enabled: bool,
+    /// Current and slip estimates (`mpc-akf-d` only).
+    pub disturbance: Option<DisturbanceEstimate>,
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -533,6 +549,7 @@ impl Supervisor {
             correction_flags: [fl, fr],
             faults,
             drive_enabled: matches!(mode, Mode::Tracking | Mode::Avoiding | Mode::Stopping),
+            disturbance: self.filter.as_ref().and_then(PoseFilter::disturbance),
         }
     }
 
@@ -565,6 +582,15 @@ impl Supervisor {
     }
 
     fn run_mpc(&mut self, cycle: usize, pose: &Pose, events: &mut TickEvents) -> ControlOutput {
+        if let Some(d) = self.filter.as_ref().and_then(PoseFilter::disturbance) {
+            self.mpc.set_disturbance(Disturbance {
+                current_east_mps: d.current_east_mps,
+                current_north_mps: d.current_north_mps,
+                slip_left: d.slip_left,
+                slip_right: d.slip_right,
+                yaw_efficiency: d.yaw_efficiency,
+            });
+        }
         let out = match self.reference.window(cycle, self.cfg.mpc.np) {
             Some((poses, inputs)) => {
                 self.mpc

@@ -46,6 +46,44 @@ pub trait Controller {
     ) -> ControlOutput;
     /// Forgets the plan and the failure count (e.g. after a mode change).
     fn reset(&mut self);
+    /// The disturbance estimate the next steps' predictions should include. Controllers whose
+    /// model has no disturbance input ignore it (the default).
+    fn set_disturbance(&mut self, _disturbance: Disturbance) {}
+}
+
+/// Disturbances an offset-free controller predicts with (from the estimator's disturbance
+/// states): the current's velocity over ground and each track's slip fraction, so that the
+/// true track speed is (1 + slip) times the nominal one.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Disturbance {
+    pub current_east_mps: f64,
+    pub current_north_mps: f64,
+    pub slip_left: f64,
+    pub slip_right: f64,
+    /// Skid-steering efficiency e: yaw rate = (1 + e)·(v_r − v_l)/B, i.e. an effective gauge
+    /// B/(1 + e).
+    pub yaw_efficiency: f64,
+}
+
+impl Disturbance {
+    pub fn is_zero(&self) -> bool {
+        self.current_east_mps == 0.0
+            && self.current_north_mps == 0.0
+            && self.slip_left == 0.0
+            && self.slip_right == 0.0
+            && self.yaw_efficiency == 0.0
+    }
+
+    /// Finite and within physical bounds (|current| ≤ 2 m/s, |slip| ≤ 0.5, |e| ≤ 0.6); otherwise the
+    /// caller should predict without it.
+    pub fn is_plausible(&self) -> bool {
+        let ok = |v: f64, lim: f64| v.is_finite() && v.abs() <= lim;
+        ok(self.current_east_mps, 2.0)
+            && ok(self.current_north_mps, 2.0)
+            && ok(self.slip_left, 0.5)
+            && ok(self.slip_right, 0.5)
+            && ok(self.yaw_efficiency, 0.6)
+    }
 }
 
 /// The reference seen by the controller at time t.

@@ -14,7 +14,7 @@ use super::predict::Prediction;
 use super::qp::{CondensedQp, Plan, QpParams, StepData, ws};
 use super::sparse::SparseQp;
 use super::{
-    ControlError, ControlOutput, Controller, InputFault, InputLimits, Linearisation,
+    ControlError, ControlOutput, Controller, Disturbance, InputFault, InputLimits, Linearisation,
     MAX_TRACKING_ERROR_M, MpcConfig, QpForm, ReferenceWindow, SolveFailure, SolveOutcome,
     corridor_steps,
 };
@@ -112,6 +112,8 @@ pub struct LtvMpc {
     consecutive_failures: u32,
     last_command: Option<WheelSpeeds>,
     stats: MpcStats,
+    /// Predicted with from the next step on (zero unless an offset-free estimator sets it).
+    disturbance: Disturbance,
 }
 
 impl std::fmt::Debug for LtvMpc {
@@ -194,6 +196,7 @@ impl LtvMpc {
             consecutive_failures: 0,
             last_command: None,
             stats: MpcStats::default(),
+            disturbance: Disturbance::default(),
         };
         // Set the solver up on a synthetic (standing, heading 0.3 rad) problem so that the
         // first real cycle is already an in-place update.
@@ -289,6 +292,7 @@ impl LtvMpc {
             self.cfg.linearisation,
             self.cfg.feedforward_residual,
             w,
+            &self.disturbance,
         );
         self.qp.assemble(&mut self.pred, &d);
         if !self.qp.all_finite() {
@@ -493,6 +497,15 @@ impl Controller for LtvMpc {
         self.plan_age = 0;
         self.consecutive_failures = 0;
         self.last_command = None;
+    }
+
+    fn set_disturbance(&mut self, disturbance: Disturbance) {
+        self.disturbance = if disturbance.is_plausible() {
+            disturbance
+        } else {
+            warn!(?disturbance, "implausible disturbance estimate ignored");
+            Disturbance::default()
+        };
     }
 }
 

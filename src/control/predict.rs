@@ -8,8 +8,8 @@
 
 use nalgebra::{Matrix3, Matrix3x2, SMatrix, Vector2, Vector3};
 
-use super::{Linearisation, ReferenceWindow};
-use crate::model::{VehicleParams, wrap_angle};
+use super::{Disturbance, Linearisation, ReferenceWindow};
+use crate::model::{VehicleParams, WheelSpeeds, wrap_angle};
 
 /// 5×5 augmented state matrix Ã_k.
 pub type Matrix5 = SMatrix<f64, 5, 5>;
@@ -53,6 +53,11 @@ impl Prediction {
 
     /// Evaluates A_k, B_k (k = 0..Np−1) and the reference residuals c_k. The window must
     /// have been checked for length and finiteness.
+    ///
+    /// With a disturbance estimate the model is x(k+1) = f(x(k), S u(k)) + T c: wheel speeds
+    /// scaled by the tracks' slip S = diag(1 + s_l, 1 + s_r) and the current's displacement T c.
+    /// Linearised about (x_r, u_r): A_k at S u_r, B_k S, and the residual c_k gains
+    /// f(x_r, S u_r) − f(x_r, u_r) + T c. A zero disturbance leaves every number unchanged.
     pub fn linearise(
         &mut self,
         vehicle: &VehicleParams,
@@ -60,23 +65,49 @@ impl Prediction {
         mode: Linearisation,
         feedforward_residual: bool,
         window: &ReferenceWindow,
+        disturbance: &Disturbance,
     ) {
+        let (kl, kr) = (1.0 + disturbance.slip_left, 1.0 + disturbance.slip_right);
+        let scaled = |u: WheelSpeeds| WheelSpeeds::new(kl * u.left_rad_s, kr * u.right_rad_s);
+        let drift = Vector3::new(
+            dt_s * disturbance.current_east_mps,
+            dt_s * disturbance.current_north_mps,
+            0.0,
+        );
+        let active = !disturbance.is_zero();
+        // Skid steering as an effective gauge (the yaw rate scales, the speed does not).
+        let mut dv = *vehicle;
+        dv.gauge_m = vehicle.gauge_m / (1.0 + disturbance.yaw_efficiency);
+        let dv = &dv;
         for k in 0..self.np {
             let at = match mode {
                 Linearisation::Ltv => k,
                 Linearisation::Frozen => 0,
             };
-            let j = vehicle.jacobians(window.poses[at], window.inputs[at + 1], dt_s);
+            let j = dv.jacobians(window.poses[at], scaled(window.inputs[at + 1]), dt_s);
             self.a[k] = j.a;
             self.b[k] = j.b;
+            self.b[k].column_mut(0).scale_mut(kl);
+            self.b[k].column_mut(1).scale_mut(kr);
+            let (p, u) = (window.poses[k], window.inputs[k + 1]);
             self.c[k] = if feedforward_residual {
-                let next = vehicle.euler_step(window.poses[k], window.inputs[k + 1], dt_s);
+                let next = dv.euler_step(p, scaled(u), dt_s);
                 let r = window.poses[k + 1];
                 Vector3::new(
                     next.x_m - r.x_m,
                     next.y_m - r.y_m,
                     wrap_angle(next.heading_rad - r.heading_rad),
-                )
+                ) + drift
+            } else if active {
+                let (with, without) = (
+                    dv.euler_step(p, scaled(u), dt_s),
+                    vehicle.euler_step(p, u, dt_s),
+                );
+                Vector3::new(
+                    with.x_m - without.x_m,
+                    with.y_m - without.y_m,
+                    with.heading_rad - without.heading_rad,
+                ) + drift
             } else {
                 Vector3::zeros()
             };
@@ -193,7 +224,7 @@ mod tests {
         }
         let w = r.window(3, np).unwrap();
         let mut p = Prediction::new(np, nc);
-        p.linearise(&v, 1.0, mode, feedforward, &w);
+        p.linearise(&v, 1.0, mode, feedforward, &w, &Disturbance::default());
         p.compute_theta();
         let x0 = Vector3::new(0.3, -0.2, 0.05);
         let u0 = Vector2::new(0.2, -0.1);
@@ -260,9 +291,23 @@ mod tests {
         let r = window_data(0);
         let w = r.window(3, 10).unwrap();
         let mut ltv = Prediction::new(10, 5);
-        ltv.linearise(&v, 1.0, Linearisation::Ltv, false, &w);
+        ltv.linearise(
+            &v,
+            1.0,
+            Linearisation::Ltv,
+            false,
+            &w,
+            &Disturbance::default(),
+        );
         let mut fr = Prediction::new(10, 5);
-        fr.linearise(&v, 1.0, Linearisation::Frozen, false, &w);
+        fr.linearise(
+            &v,
+            1.0,
+            Linearisation::Frozen,
+            false,
+            &w,
+            &Disturbance::default(),
+        );
         let j0 = v.jacobians(w.poses[0], w.inputs[1], 1.0);
         let j9 = v.jacobians(w.poses[9], w.inputs[10], 1.0);
         for k in 0..10 {
@@ -279,10 +324,57 @@ mod tests {
         let r = window_data(0);
         let w = r.window(0, 20).unwrap();
         let mut p = Prediction::new(20, 5);
-        p.linearise(&v, 1.0, Linearisation::Ltv, true, &w);
+        p.linearise(
+            &v,
+            1.0,
+            Linearisation::Ltv,
+            true,
+            &w,
+            &Disturbance::default(),
+        );
         for k in 0..20 {
             assert!(p.residual(k).norm() < 1e-12, "k={k}: {}", p.residual(k));
         }
         let _ = (Pose::default(), WheelSpeeds::ZERO);
+    }
+
+    /// On the reference itself (zero error, u = u_r), one predicted step must equal the
+    /// disturbed nonlinear model: the Euler step at slip-scaled wheel speeds plus T·current.
+    #[test]
+    fn disturbance_enters_as_scaled_inputs_and_drift() {
+        let v = VehicleParams::default();
+        let r = window_data(0);
+        let w = r.window(0, 20).unwrap();
+        let d = Disturbance {
+            current_east_mps: 0.03,
+            current_north_mps: -0.05,
+            slip_left: -0.04,
+            slip_right: 0.02,
+            yaw_efficiency: 0.0,
+        };
+        for ff in [true, false] {
+            let (mut plain, mut dist) = (Prediction::new(20, 5), Prediction::new(20, 5));
+            plain.linearise(&v, 1.0, Linearisation::Ltv, ff, &w, &Disturbance::default());
+            dist.linearise(&v, 1.0, Linearisation::Ltv, ff, &w, &d);
+            for k in 0..20 {
+                let (p, u) = (w.poses[k], w.inputs[k + 1]);
+                let scaled = WheelSpeeds::new(0.96 * u.left_rad_s, 1.02 * u.right_rad_s);
+                let a = v.euler_step(p, scaled, 1.0);
+                let b = v.euler_step(p, u, 1.0);
+                let want = Vector3::new(
+                    a.x_m - b.x_m + 0.03,
+                    a.y_m - b.y_m - 0.05,
+                    a.heading_rad - b.heading_rad,
+                );
+                let got = dist.residual(k) - plain.residual(k);
+                assert!(
+                    (got - want).norm() < 1e-12,
+                    "k={k} ff={ff}: {got} vs {want}"
+                );
+                // B scales with the slip, column by column.
+                let bl = plain.b(k).column(0) * 0.96;
+                assert!((dist.b(k).column(0) - bl).norm() < 1e-9);
+            }
+        }
     }
 }

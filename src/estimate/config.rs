@@ -41,6 +41,100 @@ pub struct EstimatorConfig {
     /// Fixed number of stored events (odometry steps and measurements); the effective history is
     /// the shorter of `history_s` and what fits (50 Hz odometry + 50 Hz heading ≈ 100 events/s).
     pub history_capacity: usize,
+    /// Disturbance states (current, per-track slip), used by the `-d` controllers only.
+    pub disturbance: DisturbanceConfig,
+}
+
+/// The disturbance states of the offset-free filter: each a first-order Gauss–Markov process
+/// (correlation time τ, stationary σ), see `motion.rs`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DisturbanceConfig {
+    /// Correlation time of the current estimate: long against a lane (the bed current changes
+    /// over tens of minutes), short enough to follow a change within a few lanes.
+    pub current_tau_s: f64,
+    /// Stationary 1-σ of each current component: the prior on how strong it may be (DESIGN §4:
+    /// ~0.05 m/s at the bed). Larger makes the estimate noisier without tracking better.
+    pub current_sigma_mps: f64,
+    pub slip_tau_s: f64,
+    /// Stationary 1-σ of each track's residual slip fraction after the calibration: a few
+    /// percent (worn sprockets, sinkage up to 5 %); the calibration has taken the rest.
+    pub slip_sigma: f64,
+    pub yaw_efficiency_tau_s: f64,
+    /// Stationary 1-σ of the skid-steering efficiency e_φ (yaw rate = (1 + e_φ)·track-speed
+    /// difference / B); soft sediment has χ = 1.2–1.6, i.e. e_φ ≈ −0.17..−0.38.
+    pub yaw_efficiency_sigma: f64,
+    /// Replaces `position_var_m2_per_s` when the current is estimated: what the drift model
+    /// leaves unexplained (the current's fast fluctuation, side slip).
+    pub residual_position_var_m2_per_s: f64,
+}
+
+impl Default for DisturbanceConfig {
+    fn default() -> Self {
+        Self {
+            current_tau_s: 1800.0,
+            current_sigma_mps: 0.05,
+            slip_tau_s: 600.0,
+            slip_sigma: 0.03,
+            yaw_efficiency_tau_s: 1800.0,
+            yaw_efficiency_sigma: 0.3,
+            residual_position_var_m2_per_s: 2.5e-4,
+        }
+    }
+}
+
+impl DisturbanceConfig {
+    pub fn validate(&self) -> Result<(), EstimateError> {
+        check(
+            "disturbance.current_tau_s",
+            self.current_tau_s,
+            1.0,
+            1e6,
+            "1..=1e6 s",
+        )?;
+        check(
+            "disturbance.current_sigma_mps",
+            self.current_sigma_mps,
+            1e-4,
+            2.0,
+            "1e-4..=2 m/s",
+        )?;
+        check(
+            "disturbance.slip_tau_s",
+            self.slip_tau_s,
+            1.0,
+            1e6,
+            "1..=1e6 s",
+        )?;
+        check(
+            "disturbance.slip_sigma",
+            self.slip_sigma,
+            1e-4,
+            0.5,
+            "1e-4..=0.5",
+        )?;
+        check(
+            "disturbance.yaw_efficiency_tau_s",
+            self.yaw_efficiency_tau_s,
+            1.0,
+            1e6,
+            "1..=1e6 s",
+        )?;
+        check(
+            "disturbance.yaw_efficiency_sigma",
+            self.yaw_efficiency_sigma,
+            1e-4,
+            0.6,
+            "1e-4..=0.6",
+        )?;
+        check(
+            "disturbance.residual_position_var_m2_per_s",
+            self.residual_position_var_m2_per_s,
+            0.0,
+            1.0,
+            "0.0..=1.0 m²/s",
+        )
+    }
 }
 
 /// Noise bounds and gate of the INS heading channel.
@@ -105,6 +199,7 @@ impl Default for EstimatorConfig {
             },
             history_s: 15.0,
             history_capacity: 2048,
+            disturbance: DisturbanceConfig::default(),
         }
     }
 }
@@ -229,7 +324,7 @@ impl EstimatorConfig {
                 allowed: "16..=1000000",
             });
         }
-        Ok(())
+        self.disturbance.validate()
     }
 
     pub(crate) fn heading_params(&self) -> ChannelParams {

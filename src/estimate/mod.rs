@@ -10,12 +10,13 @@ pub mod adaptive;
 mod config;
 mod history;
 pub mod kalman;
+pub mod motion;
 mod pose;
 
 pub use adaptive::{ChannelOutcome, ChannelParams, ChannelState, SageHusa, bound_covariance};
-pub use config::{EstimatorConfig, HeadingChannelConfig, PositionChannelConfig};
+pub use config::{DisturbanceConfig, EstimatorConfig, HeadingChannelConfig, PositionChannelConfig};
 pub use kalman::{Innovation, LinearKf, Posterior};
-pub use pose::{MeasurementNoise, PoseFilter, PositionSource};
+pub use pose::{DisturbanceEstimate, MeasurementNoise, PoseFilter, PositionSource};
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;

@@ -19,9 +19,14 @@ use super::adaptive::{ChannelOutcome, ChannelParams, ChannelState};
 use super::config::EstimatorConfig;
 use super::history::{Entry, History};
 use super::kalman::LinearKf;
+use super::motion::{
+    self, CURRENT_E, CURRENT_N, DisturbanceModel, PHI, ProcessNoise, SLIP_L, SLIP_R, STATE,
+    StateVec, X, Y, YAW_EFF,
+};
 use super::{Channel, EstimateError, EstimatorKind, FilterStats, UpdateOutcome};
 use crate::model::{BodyRates, Pose, wrap_angle};
-use nalgebra::{Matrix1x3, Matrix2, Matrix2x3, Matrix3, Vector1, Vector2, Vector3};
+use nalgebra::Vector3;
+use nalgebra::{Matrix2, Matrix3, SMatrix, Vector1, Vector2};
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use tracing::{debug, warn};
@@ -51,18 +56,10 @@ pub enum MeasurementNoise {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
-struct ProcessNoise {
-    along_m2_per_m: f64,
-    cross_m2_per_m: f64,
-    position_m2_per_s: f64,
-    heading_rad2_per_s: f64,
-    heading_rad2_per_rad: f64,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
 struct Params {
     kind: EstimatorKind,
     process: ProcessNoise,
+    disturbance: Option<DisturbanceModel>,
     heading: ChannelParams,
     ins: ChannelParams,
     usbl: ChannelParams,
@@ -73,7 +70,7 @@ struct Params {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Core {
     t: Duration,
-    kf: LinearKf<3>,
+    kf: Kf,
     heading: ChannelState<1>,
     ins: ChannelState<2>,
     usbl: ChannelState<2>,
@@ -95,8 +92,52 @@ enum Event {
     },
 }
 
-const H_HEADING: Matrix1x3<f64> = Matrix1x3::new(0.0, 0.0, 1.0);
-const H_POSITION: Matrix2x3<f64> = Matrix2x3::new(1.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+/// The filter proper: pose only (the paper's KF/AKF, 3 states) or pose and disturbances (8).
+/// Stored by value in every history entry (a fixed ring, copied on replay): boxing the large
+/// variant would allocate per event.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[allow(clippy::large_enum_variant)]
+enum Kf {
+    Pose(LinearKf<3>),
+    Disturbed(LinearKf<STATE>),
+}
+
+/// H of the heading (picks φ) and of a position fix (picks x, y) for an N-state filter.
+fn h_heading<const N: usize>() -> SMatrix<f64, 1, N> {
+    let mut h = SMatrix::zeros();
+    h[(0, PHI)] = 1.0;
+    h
+}
+
+fn h_position<const N: usize>() -> SMatrix<f64, 2, N> {
+    let mut h = SMatrix::zeros();
+    h[(0, X)] = 1.0;
+    h[(1, Y)] = 1.0;
+    h
+}
+
+impl Kf {
+    fn get(&self, i: usize) -> f64 {
+        match self {
+            Kf::Pose(k) => k.state()[i],
+            Kf::Disturbed(k) => k.state()[i],
+        }
+    }
+
+    fn var(&self, i: usize) -> f64 {
+        match self {
+            Kf::Pose(k) => k.covariance()[(i, i)],
+            Kf::Disturbed(k) => k.covariance()[(i, i)],
+        }
+    }
+
+    fn pose_covariance(&self) -> Matrix3<f64> {
+        match self {
+            Kf::Pose(k) => *k.covariance(),
+            Kf::Disturbed(k) => k.covariance().fixed_view::<3, 3>(0, 0).into_owned(),
+        }
+    }
+}
 
 impl Core {
     /// Applies one event at time `t`: `Ok(None)` for odometry, the channel's verdict for a
@@ -112,16 +153,24 @@ impl Core {
             Event::Predict(rates) => {
                 let dt_s = t.saturating_sub(self.t).as_secs_f64();
                 self.t = t;
-                propagate(&mut self.kf, &p.process, rates, dt_s).map(|()| None)
+                let d = p.disturbance.as_ref();
+                match &mut self.kf {
+                    Kf::Pose(k) => motion::propagate(k, &p.process, None, rates, dt_s),
+                    Kf::Disturbed(k) => motion::propagate(k, &p.process, d, rates, dt_s),
+                }
+                .map(|()| None)
             }
             Event::Heading {
                 heading_rad,
                 sigma_rad,
             } => {
-                let eps = Vector1::new(wrap_angle(heading_rad - self.kf.state()[2]));
-                self.heading
-                    .process(p.kind, &p.heading, &mut self.kf, eps, &H_HEADING, sigma_rad)
-                    .map(Some)
+                let eps = Vector1::new(wrap_angle(heading_rad - self.kf.get(PHI)));
+                let (ch, cp) = (&mut self.heading, &p.heading);
+                match &mut self.kf {
+                    Kf::Pose(k) => ch.process(p.kind, cp, k, eps, &h_heading(), sigma_rad),
+                    Kf::Disturbed(k) => ch.process(p.kind, cp, k, eps, &h_heading(), sigma_rad),
+                }
+                .map(Some)
             }
             Event::Position {
                 source,
@@ -129,61 +178,37 @@ impl Core {
                 north_m,
                 sigma_m,
             } => {
-                let x = self.kf.state();
-                let eps = Vector2::new(east_m - x[0], north_m - x[1]);
+                let eps = Vector2::new(east_m - self.kf.get(X), north_m - self.kf.get(Y));
                 let (ch, cp) = match source {
                     PositionSource::Ins => (&mut self.ins, &p.ins),
                     PositionSource::Usbl => (&mut self.usbl, &p.usbl),
                 };
-                ch.process(p.kind, cp, &mut self.kf, eps, &H_POSITION, sigma_m)
-                    .map(Some)
+                match &mut self.kf {
+                    Kf::Pose(k) => ch.process(p.kind, cp, k, eps, &h_position(), sigma_m),
+                    Kf::Disturbed(k) => ch.process(p.kind, cp, k, eps, &h_position(), sigma_m),
+                }
+                .map(Some)
             }
         }
     }
 }
 
-/// Exact arc for constant (v, φ̇) over `dt_s`, covariance through its Jacobian.
-fn propagate(
-    kf: &mut LinearKf<3>,
-    q: &ProcessNoise,
-    rates: BodyRates,
-    dt_s: f64,
-) -> Result<(), EstimateError> {
-    if dt_s <= 0.0 {
-        return Ok(());
-    }
-    let x = *kf.state();
-    let dist_m = rates.speed_mps * dt_s;
-    let dphi = rates.yaw_rate_rad_s * dt_s;
-    let half = 0.5 * dphi;
-    // sin(h)/h; the series is exact to rounding below 1e-4.
-    let sinc = if half.abs() < 1e-4 {
-        1.0 - half * half / 6.0
-    } else {
-        half.sin() / half
-    };
-    let (s, c) = (x[2] + half).sin_cos();
-    let dx = dist_m * sinc * c;
-    let dy = dist_m * sinc * s;
-    let x_pred = Vector3::new(x[0] + dx, x[1] + dy, x[2] + dphi);
-    let f = Matrix3::new(1.0, 0.0, -dy, 0.0, 1.0, dx, 0.0, 0.0, 1.0);
-    let along = q.along_m2_per_m * dist_m.abs() + q.position_m2_per_s * dt_s;
-    let cross = q.cross_m2_per_m * dist_m.abs() + q.position_m2_per_s * dt_s;
-    let head = q.heading_rad2_per_s * dt_s + q.heading_rad2_per_rad * dphi.abs();
-    // Along/cross-track variances rotated into east/north at the mid-step heading.
-    let qxy = c * s * (along - cross);
-    let qm = Matrix3::new(
-        c * c * along + s * s * cross,
-        qxy,
-        0.0,
-        qxy,
-        s * s * along + c * c * cross,
-        0.0,
-        0.0,
-        0.0,
-        head,
-    );
-    kf.predict_with_mean(x_pred, &f, &qm)
+/// Estimated disturbances (see `motion.rs`): current velocity over ground and the slip fraction
+/// of each track (true track speed = (1 + slip)·corrected) and the skid-steering efficiency, each
+/// with its 1-σ.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct DisturbanceEstimate {
+    pub current_east_mps: f64,
+    pub current_north_mps: f64,
+    pub slip_left: f64,
+    pub slip_right: f64,
+    /// Skid-steering efficiency: yaw rate = (1 + this)·(track-speed difference)/B.
+    pub yaw_efficiency: f64,
+    pub sigma_current_east_mps: f64,
+    pub sigma_current_north_mps: f64,
+    pub sigma_slip_left: f64,
+    pub sigma_slip_right: f64,
+    pub sigma_yaw_efficiency: f64,
 }
 
 /// The vehicle's pose estimator (KF or AKF). All methods are allocation-free: the history is a
@@ -197,10 +222,37 @@ pub struct PoseFilter {
 }
 
 impl PoseFilter {
-    /// `initial_sigma` (east m, north m, heading rad) overrides the config's initial sigmas.
+    /// The paper's pose filter. `initial_sigma` (east m, north m, heading rad) overrides the
+    /// config's initial sigmas.
     pub fn new(
         kind: EstimatorKind,
         cfg: &EstimatorConfig,
+        initial: Pose,
+        initial_sigma: Option<[f64; 3]>,
+        t0: Duration,
+    ) -> Result<Self, EstimateError> {
+        Self::build(kind, cfg, None, initial, initial_sigma, t0)
+    }
+
+    /// The offset-free filter: the pose plus the ocean current and per-track slip
+    /// (`cfg.disturbance`), estimated from the same sensors. `gauge_m` splits odometry into
+    /// track speeds.
+    pub fn with_disturbance(
+        kind: EstimatorKind,
+        cfg: &EstimatorConfig,
+        gauge_m: f64,
+        initial: Pose,
+        initial_sigma: Option<[f64; 3]>,
+        t0: Duration,
+    ) -> Result<Self, EstimateError> {
+        let d = DisturbanceModel::new(&cfg.disturbance, gauge_m)?;
+        Self::build(kind, cfg, Some(d), initial, initial_sigma, t0)
+    }
+
+    fn build(
+        kind: EstimatorKind,
+        cfg: &EstimatorConfig,
+        disturbance: Option<DisturbanceModel>,
         initial: Pose,
         initial_sigma: Option<[f64; 3]>,
         t0: Duration,
@@ -223,14 +275,33 @@ impl PoseFilter {
                 allowed: "finite and > 0",
             });
         }
-        let p0 = Matrix3::from_diagonal(&Vector3::from(sigma.map(|s| s * s)));
-        let x0 = Vector3::new(initial.x_m, initial.y_m, initial.heading_rad);
+        let kf = match &disturbance {
+            None => Kf::Pose(LinearKf::new(
+                Vector3::new(initial.x_m, initial.y_m, initial.heading_rad),
+                Matrix3::from_diagonal(&Vector3::from(sigma.map(|s| s * s))),
+            )?),
+            Some(d) => {
+                let mut x0 = StateVec::zeros();
+                x0[X] = initial.x_m;
+                x0[Y] = initial.y_m;
+                x0[PHI] = initial.heading_rad;
+                Kf::Disturbed(LinearKf::new(
+                    x0,
+                    motion::initial_covariance(sigma, Some(d)),
+                )?)
+            }
+        };
         let params = Params {
             kind,
+            disturbance,
             process: ProcessNoise {
                 along_m2_per_m: cfg.along_track_var_m2_per_m,
                 cross_m2_per_m: cfg.cross_track_var_m2_per_m,
-                position_m2_per_s: cfg.position_var_m2_per_s,
+                position_m2_per_s: if disturbance.is_some() {
+                    cfg.disturbance.residual_position_var_m2_per_s
+                } else {
+                    cfg.position_var_m2_per_s
+                },
                 heading_rad2_per_s: cfg.heading_var_rad2_per_s,
                 heading_rad2_per_rad: cfg.heading_var_rad2_per_rad,
             },
@@ -241,7 +312,7 @@ impl PoseFilter {
         };
         let core = Core {
             t: t0,
-            kf: LinearKf::new(x0, p0)?,
+            kf,
             heading: ChannelState::new(&params.heading)?,
             ins: ChannelState::new(&params.ins)?,
             usbl: ChannelState::new(&params.usbl)?,
@@ -485,12 +556,43 @@ impl PoseFilter {
 
     /// Current estimate; the heading is continuous (not wrapped).
     pub fn pose(&self) -> Pose {
-        let x = self.core.kf.state();
-        Pose::new(x[0], x[1], x[2])
+        let k = &self.core.kf;
+        Pose::new(k.get(X), k.get(Y), k.get(PHI))
     }
 
+    /// Covariance of [x, y, φ].
     pub fn covariance(&self) -> Matrix3<f64> {
-        *self.core.kf.covariance()
+        self.core.kf.pose_covariance()
+    }
+
+    /// The current and slip estimates with their 1-σ, when the filter estimates them.
+    pub fn disturbance(&self) -> Option<DisturbanceEstimate> {
+        let Kf::Disturbed(_) = self.core.kf else {
+            return None;
+        };
+        let k = &self.core.kf;
+        let sd = |i: usize| k.var(i).max(0.0).sqrt();
+        Some(DisturbanceEstimate {
+            current_east_mps: k.get(CURRENT_E),
+            current_north_mps: k.get(CURRENT_N),
+            slip_left: k.get(SLIP_L),
+            slip_right: k.get(SLIP_R),
+            yaw_efficiency: k.get(YAW_EFF),
+            sigma_current_east_mps: sd(CURRENT_E),
+            sigma_current_north_mps: sd(CURRENT_N),
+            sigma_slip_left: sd(SLIP_L),
+            sigma_slip_right: sd(SLIP_R),
+            sigma_yaw_efficiency: sd(YAW_EFF),
+        })
+    }
+
+    /// Covariance of the whole state (pose and disturbances), for observability checks.
+    #[cfg(test)]
+    pub(crate) fn state_covariance(&self) -> Option<&motion::StateMat> {
+        match &self.core.kf {
+            Kf::Disturbed(k) => Some(k.covariance()),
+            Kf::Pose(_) => None,
+        }
     }
 
     pub fn time(&self) -> Duration {
@@ -537,5 +639,8 @@ impl PoseFilter {
     }
 }
 
+#[cfg(test)]
+#[path = "pose/disturbance_tests.rs"]
+mod disturbance_tests;
 #[cfg(test)]
 mod tests;

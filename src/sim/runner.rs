@@ -51,6 +51,10 @@ pub struct CycleRecord {
     pub mode: Mode,
     pub step_time_s: f64,
     pub iterations: u32,
+    /// The estimator's current and slip (`mpc-akf-d`).
+    pub disturbance: Option<crate::estimate::DisturbanceEstimate>,
+    /// The truth's current velocity [east, north] (m/s).
+    pub current_true_mps: [f64; 2],
 }
 
 /// The result of one closed-loop run.
@@ -168,6 +172,11 @@ pub fn run_closed_loop(
             mode: out.mode,
             step_time_s: step_s,
             iterations: iters,
+            disturbance: out.disturbance,
+            current_true_mps: [
+                plant.state().current_east_mps,
+                plant.state().current_north_mps,
+            ],
         });
         if cycle == scenario.cycles {
             break;

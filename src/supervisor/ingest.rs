@@ -157,13 +157,19 @@ impl Supervisor {
         ) else {
             return Ok(());
         };
-        self.filter = Some(PoseFilter::new(
-            kind,
-            &self.cfg.estimator,
-            Pose::new(x, y, h),
-            None,
-            now,
-        )?);
+        let start = Pose::new(x, y, h);
+        self.filter = Some(if self.cfg.controller.estimates_disturbance() {
+            PoseFilter::with_disturbance(
+                kind,
+                &self.cfg.estimator,
+                self.cfg.vehicle.gauge_m,
+                start,
+                None,
+                now,
+            )?
+        } else {
+            PoseFilter::new(kind, &self.cfg.estimator, start, None, now)?
+        });
         Ok(())
     }
 

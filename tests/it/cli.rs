@@ -17,7 +17,7 @@ fn sim_json_has_the_documented_shape() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["scenario"], "case1");
     let runs = v["runs"].as_array().unwrap();
-    assert_eq!(runs.len(), 10, "5 controllers x with/without correction");
+    assert_eq!(runs.len(), 12, "6 controllers x with/without correction");
     for r in runs {
         for k in [
             "rms_m",
@@ -38,7 +38,7 @@ fn sim_json_has_the_documented_shape() {
         assert_eq!(r["cycles"], 100);
         assert!(r["correction"].is_boolean());
         assert!(
-            ["mpc", "mpc-kf", "mpc-akf", "nmpc", "nmpc-rti"]
+            ["mpc", "mpc-kf", "mpc-akf", "mpc-akf-d", "nmpc", "nmpc-rti"]
                 .contains(&r["controller"].as_str().unwrap())
         );
     }

@@ -2,4 +2,5 @@
 mod calibrate;
 mod cli;
 mod closed_loop;
+mod disturbance;
 mod replan;

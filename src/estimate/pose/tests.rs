@@ -1,5 +1,6 @@
 use super::*;
 use crate::model::euler_step_rates;
+use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
