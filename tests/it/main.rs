@@ -3,4 +3,5 @@ mod calibrate;
 mod cli;
 mod closed_loop;
 mod disturbance;
+mod fuzz;
 mod replan;
