@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Runs every cargo-fuzz target (fuzz/fuzz_targets/*.rs, libFuzzer) for a bounded time and
+# prints its execution count; fails on the first crash (the input is left in fuzz/artifacts/).
+#   scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET...]     (default 10 s, every target)
+# The machine has only the stable toolchain: RUSTC_BOOTSTRAP=1 lets it take the -Z sanitizer
+# flags cargo-fuzz passes. cargo-fuzz itself is installed from crates.io if missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+secs=${1:-10}
+shift || true
+if ! command -v cargo-fuzz >/dev/null; then
+  cargo install --locked cargo-fuzz@0.13.2
+fi
+export RUSTC_BOOTSTRAP=1
+targets=("$@")
+if [ ${#targets[@]} -eq 0 ]; then
+  for f in fuzz/fuzz_targets/*.rs; do targets+=("$(basename "$f" .rs)"); done
+fi
+cd fuzz
+cargo fuzz build -O
+for t in "${targets[@]}"; do
+  mkdir -p "corpus/$t"
+  log=$(mktemp)
+  if ! cargo fuzz run -O "$t" "corpus/$t" -- -max_total_time="$secs" -print_final_stats=1 >"$log" 2>&1; then
+    tail -40 "$log" >&2
+    echo "scripts/fuzz.sh: $t FAILED (crash input in fuzz/artifacts/$t/)" >&2
+    exit 1
+  fi
+  runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
+  echo "fuzz $t: ${runs:-?} executions in ${secs} s, no crash"
+  rm -f "$log"
+done
