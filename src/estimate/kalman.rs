@@ -137,9 +137,13 @@ impl<const N: usize> LinearKf<N> {
     ) -> Result<(Self, Posterior<M>), EstimateError> {
         let k_eps = inn.gain * inn.residual;
         let x = self.x + k_eps;
-        let i_kh = SMatrix::<f64, N, N>::identity() - inn.gain * h;
-        let p =
-            symmetrise(&(i_kh * self.p * i_kh.transpose() + inn.gain * r * inn.gain.transpose()));
+        // Joseph form with A = I − K H applied as rank-M corrections rather than N×N products:
+        // A P = P − K (H P), then (A P) Aᵀ = A P − ((A P) Hᵀ) Kᵀ. Same algebra (valid for any
+        // K, unlike P − K S Kᵀ), O(N²M) instead of O(N³).
+        let hp = h * self.p;
+        let ap = self.p - inn.gain * hp;
+        let apa = ap - (ap * h.transpose()) * inn.gain.transpose();
+        let p = symmetrise(&(apa + inn.gain * r * inn.gain.transpose()));
         if !finite(x.as_slice()) || !finite(p.as_slice()) {
             return Err(EstimateError::NonFinite {
                 what: "posterior state or covariance",
