@@ -2,14 +2,18 @@
 //! shell (CAN codec and SocketCAN in `io`, the tokio runtime of `benthic run` and `vehicle-sim` in
 //! `runtime`).
 pub mod calibrate;
+pub mod config;
 pub mod control;
 pub mod correction;
 pub mod estimate;
 pub mod inputs;
 pub mod io;
+pub mod logging;
 pub mod metrics;
 pub mod model;
+pub mod notify;
 pub mod plan;
+pub mod ratelimit;
 pub mod report;
 pub mod route;
 pub mod runtime;

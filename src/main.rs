@@ -5,15 +5,19 @@ use benthic::calibrate::{
     CalibrateConfig, CliOptions, DegreeChoice, InputKind, iso_date_from_unix_s, run_cli,
     write_atomic,
 };
+use benthic::config::effective::Effective;
+use benthic::config::reload::{ConfigReloader, Reload, Tunables};
+use benthic::config::{DeployConfig, Overrides};
 use benthic::correction::Calibration;
 use benthic::io::clock::MonotonicClock;
+use benthic::notify::{Lifecycle, NoNotifier, Notifier, SdNotifier};
 use benthic::report;
 use benthic::runtime::mission::{Mission, StartMode};
+use benthic::runtime::service::{ReloadTrigger, Service};
 use benthic::runtime::simulate::SimulateConfig;
 use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::vehicle::VehicleConfig;
-use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor, run_vehicle};
-use benthic::safety::{SafetyConfig, StartPolicy};
+use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor_with, run_vehicle};
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
 use benthic::sim::runner::run_closed_loop;
@@ -47,26 +51,39 @@ enum Command {
     /// The truth-model vehicle as a CAN node speaking the DBC, for closed loops over vcan;
     /// prints a JSON summary with the true deviation when it ends.
     VehicleSim(VehicleSimArgs),
+    /// Validate a deployment config (benthic.toml): print the effective configuration, or every
+    /// problem (file, field, allowed range) and exit non-zero.
+    CheckConfig(CheckConfigArgs),
+}
+
+#[derive(clap::Args)]
+struct CheckConfigArgs {
+    /// The config file, e.g. /etc/benthic/benthic.toml.
+    file: PathBuf,
+    /// Print the effective configuration as JSON instead of TOML.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Options `run` and `vehicle-sim` share (both must agree on the mission).
 #[derive(clap::Args)]
 struct MissionArgs {
-    /// CAN interface, e.g. can0 or vcan0.
+    /// CAN interface, e.g. can0 or vcan0 (`run`: default the config's [can] iface).
     #[arg(long)]
-    iface: String,
-    /// Scenario TOML file, or the name of a built-in scenario (as for `sim`).
-    #[arg(long, default_value = "case1")]
-    scenario: String,
+    iface: Option<String>,
+    /// Scenario TOML file, or the name of a built-in scenario (as for `sim`; default case1).
+    #[arg(long)]
+    scenario: Option<String>,
     /// Control period in ms (default: the scenario's period_s; an override resamples the route).
     #[arg(long)]
     period_ms: Option<u64>,
     /// Run K times faster than real time (tests); both processes need the same K.
     #[arg(long, default_value_t = 1.0)]
     time_scale: f64,
-    /// flying: already driving at the reference speed at cycle 0 (as `benthic sim`); rest.
-    #[arg(long, default_value = "flying")]
-    start: String,
+    /// flying (default): already driving at the reference speed at cycle 0 (as `benthic sim`);
+    /// rest.
+    #[arg(long)]
+    start: Option<String>,
     /// Calibration TOML the controller uses (default: the embedded paper-2024 calibration).
     #[arg(long)]
     calibration: Option<PathBuf>,
@@ -88,9 +105,12 @@ struct MissionArgs {
 struct RunArgs {
     #[command(flatten)]
     mission: MissionArgs,
-    /// mpc | mpc-kf | mpc-akf | nmpc | nmpc-rti
-    #[arg(long, default_value = "mpc-kf")]
-    controller: String,
+    /// Deployment config (benthic.toml); the other flags override it. SIGHUP re-reads it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// mpc | mpc-kf | mpc-akf | nmpc | nmpc-rti (default mpc-kf)
+    #[arg(long)]
+    controller: Option<String>,
     /// Safety configuration TOML (timeouts, start policy; see docs/can.md).
     #[arg(long)]
     safety: Option<PathBuf>,
@@ -100,6 +120,10 @@ struct RunArgs {
     /// Surface-link timeout in seconds (0 = not watched).
     #[arg(long)]
     link_timeout_s: Option<f64>,
+    /// Fault injection for the watchdog test: the control tick blocks for good this many
+    /// seconds (run clock) after the start.
+    #[arg(long, hide = true)]
+    inject_hang_after_s: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -241,13 +265,12 @@ fn main() {
 
 fn run() -> Result<()> {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    // The service logs what it does; the offline tools only what goes wrong.
+    let default_filter = match cli.command {
+        Command::Run(_) | Command::VehicleSim(_) => "info",
+        _ => "warn",
+    };
+    benthic::logging::init(default_filter);
     match cli.command {
         Command::Sim(args) if args.chassis_test => chassis(args),
         Command::Sim(args) => sim(args),
@@ -255,7 +278,19 @@ fn run() -> Result<()> {
         Command::Calibrate(args) => calibrate(args),
         Command::Run(args) => run_on_can(args),
         Command::VehicleSim(args) => vehicle_sim(args),
+        Command::CheckConfig(args) => check_config(args),
     }
+}
+
+fn check_config(args: CheckConfigArgs) -> Result<()> {
+    let cfg = DeployConfig::load(&args.file, &Overrides::default())?;
+    let eff = Effective::of(&cfg);
+    if args.json {
+        println!("{}", eff.to_json()?);
+    } else {
+        print!("{}", eff.to_toml()?);
+    }
+    Ok(())
 }
 
 /// Today's date (UTC) from the system clock: the only clock `calibrate` reads, at the edge.
@@ -366,12 +401,13 @@ fn seconds(name: &str, s: f64) -> Result<Duration> {
 }
 
 fn mission(a: &MissionArgs) -> Result<Mission> {
-    let mut scenario = load_scenario(&a.scenario)?;
+    let mut scenario = load_scenario(a.scenario.as_deref().unwrap_or("case1"))?;
     if let Some(seed) = a.seed {
         scenario.seed = seed;
     }
-    let start = StartMode::parse(&a.start)
-        .with_context(|| format!("unknown --start {:?}; allowed: flying, rest", a.start))?;
+    let start_s = a.start.as_deref().unwrap_or("flying");
+    let start = StartMode::parse(start_s)
+        .with_context(|| format!("unknown --start {start_s:?}; allowed: flying, rest"))?;
     Ok(Mission::new(
         scenario,
         a.period_ms.map(Duration::from_millis),
@@ -379,47 +415,135 @@ fn mission(a: &MissionArgs) -> Result<Mission> {
     )?)
 }
 
-fn run_on_can(args: RunArgs) -> Result<()> {
-    let a = &args.mission;
-    let controller = ControllerChoice::parse(&args.controller).with_context(|| {
-        format!(
-            "unknown --controller {:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti",
-            args.controller
-        )
-    })?;
-    let mut safety = match &args.safety {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read safety config {}", p.display()))?;
-            toml::from_str::<SafetyConfig>(&text)
-                .with_context(|| format!("{}: invalid safety config", p.display()))?
-        }
-        None => SafetyConfig::default(),
+/// A path given on the command line, made absolute (the config resolves relative paths
+/// against its own directory).
+fn absolute(p: &std::path::Path) -> Result<String> {
+    let abs = if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        std::env::current_dir()
+            .context("cannot read the working directory")?
+            .join(p)
     };
+    Ok(abs.display().to_string())
+}
+
+/// The `run` flags as overrides of the config file.
+fn run_overrides(args: &RunArgs) -> Result<Overrides> {
+    let a = &args.mission;
+    let mut o = Overrides::default();
+    if let Some(i) = &a.iface {
+        o.set("can.iface", i.as_str());
+    }
+    if let Some(s) = &a.scenario {
+        let p = std::path::Path::new(s);
+        // As `sim`: a .toml name or an existing path is a file, anything else a built-in.
+        if s.ends_with(".toml") || p.exists() {
+            o.set("mission.scenario", absolute(p)?);
+        } else {
+            o.set("mission.scenario", s.as_str());
+        }
+    }
+    if let Some(ms) = a.period_ms {
+        let ms = i64::try_from(ms).context("--period-ms is too large")?;
+        o.set("mission.period_ms", ms);
+    }
+    if let Some(st) = &a.start {
+        o.set("mission.start", st.as_str());
+    }
+    if let Some(seed) = a.seed {
+        let seed = i64::try_from(seed).context("--seed must fit in 63 bits")?;
+        o.set("mission.seed", seed);
+    }
+    if let Some(c) = &a.calibration {
+        o.set("calibration", absolute(c)?);
+    }
+    if a.no_correction {
+        o.set("controller.correction", false);
+    }
+    if let Some(c) = &args.controller {
+        if ControllerChoice::parse(c).is_none() {
+            bail!("unknown --controller {c:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti");
+        }
+        o.set("controller.kind", c.as_str());
+    }
+    if let Some(p) = &args.safety {
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("cannot read safety config {}", p.display()))?;
+        let table: toml::Table = toml::from_str(&text)
+            .with_context(|| format!("{}: invalid safety config", p.display()))?;
+        o.set_table("safety", table);
+    }
     if args.auto_start {
-        safety.start = StartPolicy::Auto;
+        o.set("safety.start", "auto");
     }
     if let Some(t) = args.link_timeout_s {
-        safety.link_timeout_s = t;
+        o.set("safety.link_timeout_s", t);
     }
+    Ok(o)
+}
+
+fn run_on_can(args: RunArgs) -> Result<()> {
+    let overrides = run_overrides(&args)?;
+    let cfg = match &args.config {
+        Some(path) => DeployConfig::load(path, &overrides)?,
+        None => DeployConfig::from_overrides(&overrides)?,
+    };
+    let a = &args.mission;
     let run = RunConfig {
+        deadline_fraction: cfg.controller.deadline_fraction,
         exit_on_done: a.exit_on_done,
         max_duration: a
             .max_duration_s
             .map(|s| seconds("--max-duration-s", s))
             .transpose()?,
-        ..RunConfig::default()
+        link: cfg.link(),
     };
-    let summary = run_supervisor(RunOptions {
-        iface: a.iface.clone(),
-        mission: mission(a)?,
-        controller,
-        correction: !a.no_correction,
-        calibration: load_calibration(a.calibration.as_ref())?,
-        safety,
-        time_scale: a.time_scale,
-        run,
-    })?;
+    let notifier: Box<dyn Notifier> = if SdNotifier::available() {
+        Box::new(SdNotifier::default())
+    } else {
+        Box::new(NoNotifier)
+    };
+    let watchdog = SdNotifier::watchdog_timeout();
+    if let Some(w) = watchdog {
+        tracing::info!(
+            watchdog_s = w.as_secs_f64(),
+            "systemd watchdog: WATCHDOG=1 from the control tick every half of it"
+        );
+    }
+    let reload: Option<Box<dyn Reload>> = args.config.as_ref().map(|p| {
+        Box::new(ConfigReloader::new(
+            p.clone(),
+            overrides.clone(),
+            cfg.clone(),
+        )) as Box<dyn Reload>
+    });
+    let service = Service::new(notifier, Lifecycle::new(&cfg.vehicle.name, watchdog))
+        .with_reload(
+            reload,
+            ReloadTrigger::Sighup(None),
+            args.config.as_ref().map(|_| Tunables::of(&cfg)),
+        )
+        .with_hang_after(
+            args.inject_hang_after_s
+                .map(|s| seconds("--inject-hang-after-s", s))
+                .transpose()?,
+        );
+    let codec = cfg.codec()?;
+    let summary = run_supervisor_with(
+        RunOptions {
+            iface: cfg.can.iface.clone(),
+            mission: cfg.mission.clone(),
+            controller: cfg.controller.kind,
+            correction: cfg.controller.correction,
+            calibration: cfg.calibration.clone(),
+            safety: cfg.safety.clone(),
+            time_scale: a.time_scale,
+            run,
+        },
+        codec,
+        service,
+    )?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }
@@ -427,7 +551,7 @@ fn run_on_can(args: RunArgs) -> Result<()> {
 fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
     let a = &args.mission;
     let summary = run_vehicle(VehicleOptions {
-        iface: a.iface.clone(),
+        iface: a.iface.clone().context("vehicle-sim needs --iface")?,
         mission: mission(a)?,
         calibration: load_calibration(a.calibration.as_ref())?,
         correction: !a.no_correction,

@@ -25,6 +25,7 @@ use std::time::Duration;
 use thiserror::Error;
 
 mod ingest;
+mod service;
 mod watch;
 pub use watch::{CommandCounters, StampedCommand};
 use watch::{CommandGate, Watchdogs, hold_cycle};
@@ -194,6 +195,9 @@ pub struct Supervisor {
     fast_step: Option<WheelSpeeds>,
     fast_stop_ticks: u32,
     replan: Option<OnlineReplan>,
+    /// The safety settings a reload may not change (see `service.rs`).
+    safety_start: crate::safety::StartPolicy,
+    counter_max_delta: u8,
 }
 
 /// Online re-planning state: the re-planner and what re-sampling its route needs.
@@ -219,23 +223,7 @@ impl Supervisor {
                 need,
             });
         }
-        let mpc: Box<dyn Controller + Send> = match cfg.controller {
-            ControllerChoice::Nmpc => Box::new(Nmpc::new(
-                cfg.vehicle,
-                &cfg.mpc,
-                &cfg.nmpc,
-                cfg.limits,
-                cfg.period,
-            )?),
-            ControllerChoice::NmpcRti => Box::new(NmpcRti::new(
-                cfg.vehicle,
-                &cfg.mpc,
-                &cfg.nmpc,
-                cfg.limits,
-                cfg.period,
-            )?),
-            _ => Box::new(LtvMpc::new(cfg.vehicle, &cfg.mpc, cfg.limits, cfg.period)?),
-        };
+        let mpc = build_controller(&cfg)?;
         Ok(Self {
             cfg,
             reference,
@@ -258,6 +246,8 @@ impl Supervisor {
             fast_step: None,
             fast_stop_ticks: SafetyConfig::unattended().fast_stop_ticks,
             replan: None,
+            safety_start: SafetyConfig::unattended().start,
+            counter_max_delta: SafetyConfig::unattended().counter_max_delta,
         })
     }
 
@@ -323,6 +313,8 @@ impl Supervisor {
         self.watch = Watchdogs::new(cfg);
         self.gate = CommandGate::new(cfg);
         self.fast_stop_ticks = cfg.fast_stop_ticks;
+        self.safety_start = cfg.start;
+        self.counter_max_delta = cfg.counter_max_delta;
         Ok(self)
     }
 
@@ -591,6 +583,27 @@ impl Supervisor {
     fn ramp_down(&self) -> WheelSpeeds {
         self.cfg.limits.decelerate(self.u_prev)
     }
+}
+
+/// The controller `cfg` asks for (also used to rebuild it with new weights on a reload).
+fn build_controller(cfg: &SupervisorConfig) -> Result<Box<dyn Controller + Send>, SupervisorError> {
+    Ok(match cfg.controller {
+        ControllerChoice::Nmpc => Box::new(Nmpc::new(
+            cfg.vehicle,
+            &cfg.mpc,
+            &cfg.nmpc,
+            cfg.limits,
+            cfg.period,
+        )?),
+        ControllerChoice::NmpcRti => Box::new(NmpcRti::new(
+            cfg.vehicle,
+            &cfg.mpc,
+            &cfg.nmpc,
+            cfg.limits,
+            cfg.period,
+        )?),
+        _ => Box::new(LtvMpc::new(cfg.vehicle, &cfg.mpc, cfg.limits, cfg.period)?),
+    })
 }
 
 /// The reference is padded past the route's end and tracking stops at the end, so a short window

@@ -59,6 +59,18 @@ struct ProcessNoise {
     heading_rad2_per_rad: f64,
 }
 
+impl ProcessNoise {
+    fn of(cfg: &EstimatorConfig) -> Self {
+        Self {
+            along_m2_per_m: cfg.along_track_var_m2_per_m,
+            cross_m2_per_m: cfg.cross_track_var_m2_per_m,
+            position_m2_per_s: cfg.position_var_m2_per_s,
+            heading_rad2_per_s: cfg.heading_var_rad2_per_s,
+            heading_rad2_per_rad: cfg.heading_var_rad2_per_rad,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Params {
     kind: EstimatorKind,
@@ -227,13 +239,7 @@ impl PoseFilter {
         let x0 = Vector3::new(initial.x_m, initial.y_m, initial.heading_rad);
         let params = Params {
             kind,
-            process: ProcessNoise {
-                along_m2_per_m: cfg.along_track_var_m2_per_m,
-                cross_m2_per_m: cfg.cross_track_var_m2_per_m,
-                position_m2_per_s: cfg.position_var_m2_per_s,
-                heading_rad2_per_s: cfg.heading_var_rad2_per_s,
-                heading_rad2_per_rad: cfg.heading_var_rad2_per_rad,
-            },
+            process: ProcessNoise::of(cfg),
             heading: cfg.heading_params(),
             ins: cfg.position_params(&cfg.ins_position),
             usbl: cfg.position_params(&cfg.usbl),
@@ -252,6 +258,14 @@ impl PoseFilter {
             history: History::new(cfg.history_capacity, core, t0),
             stats: FilterStats::default(),
         })
+    }
+
+    /// New process noises (a reload): the state, covariance and history are kept; later
+    /// predictions (and replays of delayed fixes) use the new values. Validated first.
+    pub fn set_process_noise(&mut self, cfg: &EstimatorConfig) -> Result<(), EstimateError> {
+        cfg.validate()?;
+        self.params.process = ProcessNoise::of(cfg);
+        Ok(())
     }
 
     /// Propagates from the filter's time to `t` with `odometry` (from the corrected track speeds)

@@ -95,7 +95,10 @@ impl CounterGuard {
         };
         self.last = Some(counter);
         if let Err(e) = &verdict {
-            tracing::warn!(error = %e, "rejected rolling counter");
+            let rejected = self.stats.repeated + self.stats.stale + self.stats.jumped;
+            if crate::ratelimit::power_of_two_due(rejected) {
+                tracing::warn!(error = %e, rejected, "rejected rolling counter");
+            }
         }
         verdict
     }

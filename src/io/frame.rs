@@ -194,6 +194,8 @@ pub(crate) struct Counters {
     out_of_range: AtomicU64,
     other: AtomicU64,
     encode_rejected: AtomicU64,
+    /// One "rejected CAN frame" warning per interval: a babbling node must not flood the log.
+    reject_log: crate::ratelimit::SharedRateLimiter,
 }
 
 /// Snapshot of [`Codec::stats`].
@@ -240,7 +242,9 @@ impl Codec {
                     }
                     _ => &c.other,
                 });
-                tracing::warn!(frame = %f, error = %e, "rejected CAN frame");
+                if let Some(suppressed) = c.reject_log.check(received_at) {
+                    tracing::warn!(frame = %f, error = %e, suppressed, "rejected CAN frame");
+                }
             }
         }
         result

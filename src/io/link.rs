@@ -181,7 +181,9 @@ impl<O: BusOpener> Link<O> {
             }
         } else {
             self.stats.tx_errors += 1;
-            tracing::warn!(error = %e, "CAN send failed; frame dropped");
+            if crate::ratelimit::power_of_two_due(self.stats.tx_errors) {
+                tracing::warn!(error = %e, count = self.stats.tx_errors, "CAN send failed; frame dropped");
+            }
         }
     }
 

@@ -217,6 +217,18 @@ impl RuntimeCore {
     pub fn mode(&self) -> Mode {
         self.sup.mode()
     }
+
+    /// For retuning between ticks (a reload).
+    pub fn supervisor_mut(&mut self) -> &mut Supervisor {
+        &mut self.sup
+    }
+
+    /// The last frame at shutdown: zero, drive disabled, with the next rolling counter.
+    pub fn stop_frame(&mut self) -> RawFrame {
+        let f = self.disabled_setpoint(self.counter);
+        self.counter = (self.counter + 1) % 16;
+        f
+    }
 }
 
 #[cfg(test)]

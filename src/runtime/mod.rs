@@ -10,6 +10,7 @@
 pub mod clock;
 pub mod core;
 pub mod mission;
+pub mod service;
 pub mod simulate;
 pub mod stats;
 pub mod supervise;
@@ -70,7 +71,8 @@ pub struct VehicleOptions {
     pub simulate: SimulateConfig,
 }
 
-fn check_iface(iface: &str) -> Result<(), RuntimeError> {
+/// Checks a CAN interface name (what the kernel accepts, no path tricks).
+pub fn check_iface(iface: &str) -> Result<(), RuntimeError> {
     let ok = !iface.is_empty()
         && iface.len() < 16
         && iface
@@ -119,6 +121,15 @@ async fn shutdown_signal() {
 
 /// `benthic run`: the supervisor on `opts.iface` until done, a signal or the duration limit.
 pub fn run_supervisor(opts: RunOptions) -> Result<RunSummary, RuntimeError> {
+    run_supervisor_with(opts, Codec::embedded()?, service::Service::none())
+}
+
+/// [`run_supervisor`] with a given codec (a configured DBC) and the service hooks.
+pub fn run_supervisor_with(
+    opts: RunOptions,
+    codec: Codec,
+    mut svc: service::Service,
+) -> Result<RunSummary, RuntimeError> {
     check_iface(&opts.iface)?;
     check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
     let sup = opts.mission.supervisor(
@@ -128,7 +139,7 @@ pub fn run_supervisor(opts: RunOptions) -> Result<RunSummary, RuntimeError> {
         &opts.safety,
         opts.time_scale,
     )?;
-    let mut core = core::RuntimeCore::new(Codec::embedded()?, sup);
+    let mut core = core::RuntimeCore::new(codec, sup);
     let rt = runtime()?;
     Ok(rt.block_on(async {
         let clock = ScaledClock::new(opts.time_scale);
@@ -138,7 +149,15 @@ pub fn run_supervisor(opts: RunOptions) -> Result<RunSummary, RuntimeError> {
             },
             opts.run.link,
         );
-        supervise::supervise(&mut core, &mut link, &clock, &opts.run, shutdown_signal()).await
+        supervise::supervise_with(
+            &mut core,
+            &mut link,
+            &clock,
+            &opts.run,
+            shutdown_signal(),
+            &mut svc,
+        )
+        .await
     }))
 }
 

@@ -12,6 +12,7 @@ use crate::io::link::{Link, LinkConfig, LinkEvent, LinkStats};
 use crate::io::socket::BusOpener;
 use crate::runtime::clock::ScaledClock;
 use crate::runtime::core::{CoreStats, RuntimeCore};
+use crate::runtime::service::{Service, ServiceSummary};
 use crate::runtime::stats::{CodecCounts, DeadlineMonitor, DeadlineStats, Percentiles};
 use crate::safety::{Mode, StopReason};
 use crate::supervisor::{CommandCounters, InputCounters};
@@ -90,16 +91,30 @@ pub struct RunSummary {
     pub commands: CommandCounters,
     pub inputs: InputCounters,
     pub link: LinkStats,
+    /// sd_notify, watchdog and reloads.
+    pub service: ServiceSummary,
 }
 
 /// Runs the control loop until `shutdown` resolves, the run is done (`exit_on_done`) or
-/// `max_duration` passes.
+/// `max_duration` passes; no service manager, no reloads.
 pub async fn supervise<O: BusOpener>(
     core: &mut RuntimeCore,
     link: &mut Link<O>,
     clock: &ScaledClock,
     cfg: &RunConfig,
     shutdown: impl Future<Output = ()>,
+) -> RunSummary {
+    supervise_with(core, link, clock, cfg, shutdown, &mut Service::none()).await
+}
+
+/// [`supervise`] with the service hooks (sd_notify from the tick, reloads between ticks).
+pub async fn supervise_with<O: BusOpener>(
+    core: &mut RuntimeCore,
+    link: &mut Link<O>,
+    clock: &ScaledClock,
+    cfg: &RunConfig,
+    shutdown: impl Future<Output = ()>,
+    svc: &mut Service,
 ) -> RunSummary {
     let period = core.supervisor().config().period;
     let wall_period = clock.to_wall(period);
@@ -113,6 +128,7 @@ pub async fn supervise<O: BusOpener>(
     let mut done_ticks = 0u32;
     let mut ticks = 0u64;
     link.try_open();
+    svc.start();
     tokio::pin!(shutdown);
     let ended_by = loop {
         tokio::select! {
@@ -124,6 +140,7 @@ pub async fn supervise<O: BusOpener>(
                 if cfg.max_duration.is_some_and(|m| now >= m) {
                     break EndCause::MaxDuration;
                 }
+                svc.before_tick(now);
                 // Everything that arrived before the tick belongs to it.
                 link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev));
                 let t = core.tick(now);
@@ -134,6 +151,7 @@ pub async fn supervise<O: BusOpener>(
                 if let Some(s) = t.status {
                     link.send(s);
                 }
+                svc.after_tick(core, &t.out);
                 ticks += 1;
                 monitor.record(started - due, sent - due);
                 tick_lat.push(sent - due);
@@ -149,9 +167,11 @@ pub async fn supervise<O: BusOpener>(
                     break EndCause::Done;
                 }
             }
+            () = svc.trigger().recv() => svc.on_reload(core),
             ev = link.next() => on_link_event(core, clock, ev),
         }
     };
+    svc.on_stop(core, link);
     let sup = core.supervisor();
     RunSummary {
         iface: link.name().to_string(),
@@ -175,6 +195,7 @@ pub async fn supervise<O: BusOpener>(
         commands: sup.command_counters(),
         inputs: sup.counters(),
         link: link.stats(),
+        service: svc.summary(),
     }
 }
 

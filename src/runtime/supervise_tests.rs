@@ -119,9 +119,19 @@ async fn idle_bus_still_gets_a_disabled_setpoint_and_a_status_every_tick() {
     assert_eq!(s.ended_by, EndCause::MaxDuration);
     assert_eq!(s.ticks, 10, "t = 0, 0.1, ..., 0.9 s");
     let sent = h.take_sent();
-    assert_eq!(sent.len(), 20, "setpoint + status per tick");
+    assert_eq!(
+        sent.len(),
+        21,
+        "setpoint + status per tick, then the shutdown's disabled zero"
+    );
     let codec = Codec::embedded().expect("codec");
-    for pair in sent.chunks(2) {
+    match codec.decode(&sent[20], Duration::ZERO) {
+        Ok(Decoded::Setpoint(sp)) => {
+            assert!(!sp.enable && sp.left_rad_s == 0.0 && sp.counter == 10)
+        }
+        other => panic!("shutdown setpoint: {other:?}"),
+    }
+    for pair in sent[..20].chunks(2) {
         match codec.decode(&pair[0], Duration::ZERO) {
             Ok(Decoded::Setpoint(sp)) => assert!(!sp.enable && sp.left_rad_s == 0.0),
             other => panic!("setpoint first: {other:?}"),

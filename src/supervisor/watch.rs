@@ -74,6 +74,19 @@ impl Watchdogs {
         }
     }
 
+    /// New timeouts (a reload); what was seen when is kept, so no watchdog restarts.
+    pub fn retune(&mut self, cfg: &SafetyConfig) {
+        self.encoder_timeout = secs(cfg.encoder_timeout_s);
+        self.ins_timeout = secs(cfg.ins_timeout_s);
+        self.dead_reckoning = secs(cfg.dead_reckoning_s);
+        self.link_timeout = (cfg.link_timeout_s > 0.0).then(|| secs(cfg.link_timeout_s));
+    }
+
+    /// Both encoders, the INS attitude and a position fix have been seen.
+    pub fn complete(&self) -> bool {
+        self.encoder.iter().all(Option::is_some) && self.attitude.is_some() && self.fix.is_some()
+    }
+
     pub fn saw_encoder(&mut self, track: Track, t: Duration) {
         let i = match track {
             Track::Left => 0,
@@ -145,6 +158,11 @@ impl CommandGate {
 
     pub fn counters(&self) -> CommandCounters {
         self.counters
+    }
+
+    /// A new `command_max_age_s` (a reload); the rolling-counter state is kept.
+    pub fn set_max_age(&mut self, cfg: &SafetyConfig) {
+        self.max_age = secs(cfg.command_max_age_s);
     }
 
     /// After a link loss a restarted surface sender must be accepted from its first frame.
