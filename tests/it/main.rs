@@ -2,4 +2,6 @@
 mod calibrate;
 mod cli;
 mod closed_loop;
+mod config;
 mod replan;
+mod systemd;

@@ -1,0 +1,125 @@
+//! The systemd files: `systemd-analyze verify` is clean on systemd/benthic.service, its
+//! `systemd-analyze security` exposure is measured (offline), and the network file sets what the
+//! bus needs. `verify` needs ExecStart's binary to exist, so it checks a copy in a temp dir with
+//! ExecStart pointed at the binary under test (the only line changed).
+
+use std::path::PathBuf;
+use std::process::Command;
+
+fn unit_text() -> String {
+    std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("systemd/benthic.service"),
+    )
+    .expect("unit file")
+}
+
+/// `systemd-analyze`, or None when it is missing and the run is a plain `cargo test` (under
+/// scripts/test-all.sh, which exports BENTHIC_PYTHON, a missing tool fails the test).
+fn analyze() -> Option<Command> {
+    let found = Command::new("systemd-analyze")
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if found {
+        return Some(Command::new("systemd-analyze"));
+    }
+    if std::env::var_os("BENTHIC_PYTHON").is_some() {
+        panic!("systemd-analyze is missing: install `systemd` (.ci/run does)");
+    }
+    eprintln!("SKIPPED: systemd-analyze not installed (scripts/test-all.sh makes this a failure)");
+    None
+}
+
+fn unit_copy() -> (tempfile::TempDir, PathBuf) {
+    let text = unit_text();
+    let exec = "ExecStart=/usr/local/bin/benthic ";
+    assert_eq!(
+        text.matches(exec).count(),
+        1,
+        "one ExecStart of the installed path"
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    let p = dir.path().join("benthic.service");
+    std::fs::write(
+        &p,
+        text.replace(
+            exec,
+            &format!("ExecStart={} ", env!("CARGO_BIN_EXE_benthic")),
+        ),
+    )
+    .expect("write");
+    (dir, p)
+}
+
+#[test]
+fn systemd_analyze_verify_is_clean() {
+    let Some(mut c) = analyze() else { return };
+    let (_dir, unit) = unit_copy();
+    let out = c.arg("verify").arg(&unit).output().expect("runs");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "verify failed:\n{stdout}{stderr}");
+    assert!(
+        stderr.trim().is_empty() && stdout.trim().is_empty(),
+        "verify is not clean:\n{stdout}{stderr}"
+    );
+}
+
+#[test]
+fn security_exposure_is_low() {
+    let Some(mut c) = analyze() else { return };
+    let (_dir, unit) = unit_copy();
+    let out = c
+        .args(["security", "--offline=yes"])
+        .arg(&unit)
+        .output()
+        .expect("runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .find(|l| l.contains("Overall exposure level"))
+        .unwrap_or_else(|| panic!("no exposure line:\n{text}"));
+    let score: f64 = line
+        .split(':')
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("cannot read {line:?}"));
+    eprintln!("systemd-analyze security --offline=yes: {}", line.trim());
+    assert!(score <= 1.5, "exposure {score} (README quotes 1.1)");
+}
+
+#[test]
+fn the_unit_has_what_the_issue_lists() {
+    let t = unit_text();
+    for line in [
+        "Type=notify",
+        "WatchdogSec=3s",
+        "Restart=on-failure",
+        "StartLimitBurst=5",
+        "User=benthic",
+        "StateDirectory=benthic benthic/recordings",
+        "ConfigurationDirectory=benthic",
+        "ExecReload=/bin/kill -HUP $MAINPID",
+        "NoNewPrivileges=yes",
+        "ProtectSystem=strict",
+        "ProtectHome=yes",
+        "PrivateTmp=yes",
+        "PrivateDevices=yes",
+        "RestrictAddressFamilies=AF_CAN AF_NETLINK AF_UNIX",
+        "CapabilityBoundingSet=\n",
+        "SystemCallFilter=@system-service",
+        "MemoryDenyWriteExecute=yes",
+        "LockPersonality=yes",
+        "CPUSchedulingPolicy=fifo",
+    ] {
+        assert!(t.contains(line), "missing {line:?}");
+    }
+    let net = std::fs::read_to_string(
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("systemd/80-can0.network"),
+    )
+    .expect("network file");
+    for line in ["Name=can0", "[CAN]", "BitRate=500K", "RestartSec=100ms"] {
+        assert!(net.contains(line), "80-can0.network lacks {line:?}");
+    }
+}
