@@ -510,6 +510,14 @@ fn run_on_can(args: RunArgs) -> Result<()> {
             watchdog_s = w.as_secs_f64(),
             "systemd watchdog: WATCHDOG=1 from the control tick every half of it"
         );
+        let period = cfg.mission.period().div_f64(a.time_scale.max(1e-3));
+        if w < period * 3 {
+            tracing::warn!(
+                watchdog_s = w.as_secs_f64(),
+                period_s = period.as_secs_f64(),
+                "WatchdogSec is below 3 control periods: a single late tick can get the service killed"
+            );
+        }
     }
     let reload: Option<Box<dyn Reload>> = args.config.as_ref().map(|p| {
         Box::new(ConfigReloader::new(
