@@ -138,7 +138,8 @@ pub struct Lifecycle {
 }
 
 impl Lifecycle {
-    /// `watchdog`: systemd's `WATCHDOG_USEC`, if any; pings go out every half of it.
+    /// `watchdog`: systemd's `WATCHDOG_USEC`, if any; pings go out every half of it (from the
+    /// first tick at 90 % of that, see `on_tick`).
     pub fn new(vehicle: &str, watchdog: Option<Duration>) -> Self {
         Self {
             vehicle: vehicle.to_string(),
@@ -182,10 +183,12 @@ impl Lifecycle {
             out.push(Notice::Ready);
         }
         if let Some(every) = self.ping_every {
-            // A tick that comes later than due still pings once (never a burst to catch up).
+            // Ticks land on the interval's grid give or take scheduling jitter: a tick a hair
+            // before the half-timeout mark must not push the ping a whole period later, hence
+            // 90 %. A tick that comes later than due pings once (never a burst to catch up).
             let due = self
                 .last_ping
-                .is_none_or(|l| wall.saturating_sub(l) >= every);
+                .is_none_or(|l| wall.saturating_sub(l) >= every.mul_f64(0.9));
             if due {
                 self.last_ping = Some(wall);
                 self.pings += 1;
@@ -274,6 +277,19 @@ mod tests {
         let mut out = Vec::new();
         l.on_tick(ms(4600), false, Mode::Standby, 0, FaultBits::NONE, &mut out);
         assert_eq!(out.iter().filter(|n| **n == Notice::Watchdog).count(), 1);
+        // Jitter: a tick 1 ms early still pings, so the interval stays 500 ms, not 600.
+        let mut l = Lifecycle::new("v", Some(ms(1000)));
+        let mut out = Vec::new();
+        l.on_tick(ms(0), false, Mode::Standby, 0, FaultBits::NONE, &mut out);
+        out.clear();
+        l.on_tick(ms(499), false, Mode::Standby, 0, FaultBits::NONE, &mut out);
+        assert!(out.contains(&Notice::Watchdog));
+        out.clear();
+        l.on_tick(ms(899), false, Mode::Standby, 0, FaultBits::NONE, &mut out);
+        assert!(
+            !out.contains(&Notice::Watchdog),
+            "never faster than 90 % of the interval"
+        );
         // Without WATCHDOG_USEC: no pings at all.
         let mut l = Lifecycle::new("v", None);
         let mut out = Vec::new();
