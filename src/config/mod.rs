@@ -496,7 +496,8 @@ impl DeployConfig {
         };
 
         // Across sections: what only the assembled supervisor can check.
-        if !(scenario.speed_mps <= vehicle.max_speed_mps) {
+        // Both validated finite.
+        if scenario.speed_mps > vehicle.max_speed_mps {
             issues.push(
                 "vehicle.max_speed_mps",
                 format!(

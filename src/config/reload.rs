@@ -88,7 +88,7 @@ pub enum ReloadPlan {
     /// Only tunables changed.
     Apply {
         changes: Vec<Change>,
-        tunables: Tunables,
+        tunables: Box<Tunables>,
     },
     /// Something structural changed: refused as a whole (`tunable` lists the tunable changes
     /// that came with it and were not applied either).
@@ -145,7 +145,7 @@ pub fn plan(running: &DeployConfig, new: &DeployConfig) -> ReloadPlan {
     } else {
         ReloadPlan::Apply {
             changes: tunable,
-            tunables: Tunables::of(new),
+            tunables: Box::new(Tunables::of(new)),
         }
     }
 }

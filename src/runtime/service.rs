@@ -212,7 +212,7 @@ impl Service {
                         r.commit();
                         self.stats.applied += 1;
                         tracing::info!(changes = %describe(&changes), "reload applied");
-                        self.tunables = Some(tunables);
+                        self.tunables = Some(*tunables);
                     }
                     Err(e) => {
                         self.stats.invalid += 1;

@@ -203,7 +203,7 @@ async fn reloads_apply_between_ticks_without_a_missed_tick_and_bad_ones_change_n
                 old: serde_json::json!(before.mpc.q),
                 new: serde_json::json!(t.mpc.q),
             }],
-            tunables: t.clone(),
+            tunables: Box::new(t.clone()),
         })
     };
     let commits = Rc::new(RefCell::new(0));
