@@ -6,14 +6,13 @@ use benthic::calibrate::{
     write_atomic,
 };
 use benthic::config::effective::Effective;
-use benthic::config::reload::{ConfigReloader, Reload, Tunables};
+use benthic::config::flags::RunFlags;
 use benthic::config::{DeployConfig, Overrides};
 use benthic::correction::Calibration;
 use benthic::io::clock::MonotonicClock;
-use benthic::notify::{Lifecycle, NoNotifier, Notifier, SdNotifier};
 use benthic::report;
 use benthic::runtime::mission::{Mission, StartMode};
-use benthic::runtime::service::{ReloadTrigger, Service};
+use benthic::runtime::service::Service;
 use benthic::runtime::simulate::SimulateConfig;
 use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::vehicle::VehicleConfig;
@@ -415,72 +414,32 @@ fn mission(a: &MissionArgs) -> Result<Mission> {
     )?)
 }
 
-/// A path given on the command line, made absolute (the config resolves relative paths
-/// against its own directory).
-fn absolute(p: &std::path::Path) -> Result<String> {
-    let abs = if p.is_absolute() {
-        p.to_path_buf()
-    } else {
-        std::env::current_dir()
-            .context("cannot read the working directory")?
-            .join(p)
-    };
-    Ok(abs.display().to_string())
-}
-
 /// The `run` flags as overrides of the config file.
 fn run_overrides(args: &RunArgs) -> Result<Overrides> {
     let a = &args.mission;
-    let mut o = Overrides::default();
-    if let Some(i) = &a.iface {
-        o.set("can.iface", i.as_str());
-    }
-    if let Some(s) = &a.scenario {
-        let p = std::path::Path::new(s);
-        // As `sim`: a .toml name or an existing path is a file, anything else a built-in.
-        if s.ends_with(".toml") || p.exists() {
-            o.set("mission.scenario", absolute(p)?);
-        } else {
-            o.set("mission.scenario", s.as_str());
-        }
-    }
-    if let Some(ms) = a.period_ms {
-        let ms = i64::try_from(ms).context("--period-ms is too large")?;
-        o.set("mission.period_ms", ms);
-    }
-    if let Some(st) = &a.start {
-        o.set("mission.start", st.as_str());
-    }
-    if let Some(seed) = a.seed {
-        let seed = i64::try_from(seed).context("--seed must fit in 63 bits")?;
-        o.set("mission.seed", seed);
-    }
-    if let Some(c) = &a.calibration {
-        o.set("calibration", absolute(c)?);
-    }
-    if a.no_correction {
-        o.set("controller.correction", false);
-    }
-    if let Some(c) = &args.controller {
-        if ControllerChoice::parse(c).is_none() {
-            bail!("unknown --controller {c:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti");
-        }
-        o.set("controller.kind", c.as_str());
-    }
-    if let Some(p) = &args.safety {
-        let text = std::fs::read_to_string(p)
-            .with_context(|| format!("cannot read safety config {}", p.display()))?;
-        let table: toml::Table = toml::from_str(&text)
-            .with_context(|| format!("{}: invalid safety config", p.display()))?;
-        o.set_table("safety", table);
-    }
-    if args.auto_start {
-        o.set("safety.start", "auto");
-    }
-    if let Some(t) = args.link_timeout_s {
-        o.set("safety.link_timeout_s", t);
-    }
-    Ok(o)
+    let safety = match &args.safety {
+        Some(p) => Some((
+            p.clone(),
+            std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read safety config {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let flags = RunFlags {
+        iface: a.iface.clone(),
+        scenario: a.scenario.clone(),
+        period_ms: a.period_ms,
+        start: a.start.clone(),
+        seed: a.seed,
+        calibration: a.calibration.clone(),
+        no_correction: a.no_correction,
+        controller: args.controller.clone(),
+        safety,
+        auto_start: args.auto_start,
+        link_timeout_s: args.link_timeout_s,
+    };
+    let cwd = std::env::current_dir().context("cannot read the working directory")?;
+    Ok(flags.overrides(&cwd)?)
 }
 
 fn run_on_can(args: RunArgs) -> Result<()> {
@@ -499,44 +458,12 @@ fn run_on_can(args: RunArgs) -> Result<()> {
             .transpose()?,
         link: cfg.link(),
     };
-    let notifier: Box<dyn Notifier> = if SdNotifier::available() {
-        Box::new(SdNotifier::default())
-    } else {
-        Box::new(NoNotifier)
-    };
-    let watchdog = SdNotifier::watchdog_timeout();
-    if let Some(w) = watchdog {
-        tracing::info!(
-            watchdog_s = w.as_secs_f64(),
-            "systemd watchdog: WATCHDOG=1 from the control tick every half of it"
-        );
-        let period = cfg.mission.period().div_f64(a.time_scale.max(1e-3));
-        if w < period * 3 {
-            tracing::warn!(
-                watchdog_s = w.as_secs_f64(),
-                period_s = period.as_secs_f64(),
-                "WatchdogSec is below 3 control periods: a single late tick can get the service killed"
-            );
-        }
-    }
-    let reload: Option<Box<dyn Reload>> = args.config.as_ref().map(|p| {
-        Box::new(ConfigReloader::new(
-            p.clone(),
-            overrides.clone(),
-            cfg.clone(),
-        )) as Box<dyn Reload>
-    });
-    let service = Service::new(notifier, Lifecycle::new(&cfg.vehicle.name, watchdog))
-        .with_reload(
-            reload,
-            ReloadTrigger::Sighup(None),
-            args.config.as_ref().map(|_| Tunables::of(&cfg)),
-        )
-        .with_hang_after(
-            args.inject_hang_after_s
-                .map(|s| seconds("--inject-hang-after-s", s))
-                .transpose()?,
-        );
+    let hang_after = args
+        .inject_hang_after_s
+        .map(|s| seconds("--inject-hang-after-s", s))
+        .transpose()?;
+    let reload = args.config.clone().map(|p| (p, overrides.clone()));
+    let service = Service::systemd(&cfg, reload, a.time_scale, hang_after);
     let codec = cfg.codec()?;
     let summary = run_supervisor_with(
         RunOptions {

@@ -14,6 +14,7 @@
 
 pub mod collect;
 pub mod effective;
+pub mod flags;
 pub mod reload;
 pub mod sections;
 

@@ -7,13 +7,17 @@
 //! the loop is truly stuck, as a dead-locked solver or a starved thread would leave it: watchdog
 //! pings stop and systemd restarts the service.
 
-use crate::config::reload::{Reload, ReloadOutcome, ReloadPlan, Tunables, describe};
+use crate::config::reload::{
+    ConfigReloader, Reload, ReloadOutcome, ReloadPlan, Tunables, describe,
+};
+use crate::config::{DeployConfig, Overrides};
 use crate::io::link::Link;
 use crate::io::socket::BusOpener;
-use crate::notify::{Lifecycle, NoNotifier, Notice, Notifier};
+use crate::notify::{Lifecycle, NoNotifier, Notice, Notifier, SdNotifier};
 use crate::runtime::core::RuntimeCore;
 use crate::supervisor::StepOutput;
 use serde::Serialize;
+use std::path::PathBuf;
 use std::time::Duration;
 use tokio::time::Instant;
 
@@ -131,6 +135,43 @@ impl Service {
     pub fn with_hang_after(mut self, at: Option<Duration>) -> Self {
         self.hang_after = at;
         self
+    }
+
+    /// As `benthic run` under systemd: sd_notify when `$NOTIFY_SOCKET` is set, the watchdog from
+    /// `WATCHDOG_USEC`, reloads of `config` (path and the command-line overrides) on SIGHUP.
+    pub fn systemd(
+        cfg: &DeployConfig,
+        config: Option<(PathBuf, Overrides)>,
+        time_scale: f64,
+        hang_after: Option<Duration>,
+    ) -> Self {
+        let notifier: Box<dyn Notifier> = if SdNotifier::available() {
+            Box::new(SdNotifier::default())
+        } else {
+            Box::new(NoNotifier)
+        };
+        let watchdog = SdNotifier::watchdog_timeout();
+        if let Some(w) = watchdog {
+            tracing::info!(
+                watchdog_s = w.as_secs_f64(),
+                "systemd watchdog: WATCHDOG=1 from the control tick every half of it"
+            );
+            let period = cfg.mission.period().div_f64(time_scale.max(1e-3));
+            if w < period * 3 {
+                tracing::warn!(
+                    watchdog_s = w.as_secs_f64(),
+                    period_s = period.as_secs_f64(),
+                    "WatchdogSec is below 3 control periods: one late tick can get the service killed"
+                );
+            }
+        }
+        let tunables = config.as_ref().map(|_| Tunables::of(cfg));
+        let reload = config.map(|(path, overrides)| {
+            Box::new(ConfigReloader::new(path, overrides, cfg.clone())) as Box<dyn Reload>
+        });
+        Self::new(notifier, Lifecycle::new(&cfg.vehicle.name, watchdog))
+            .with_reload(reload, ReloadTrigger::Sighup(None), tunables)
+            .with_hang_after(hang_after)
     }
 
     pub(crate) fn start(&mut self) {
