@@ -14,16 +14,39 @@ pub enum Sink {
     Stderr,
 }
 
-/// The sink for an environment: systemd sets `JOURNAL_STREAM` (device:inode of the journal
-/// stream) on a service whose stdout/stderr go to the journal. `BENTHIC_LOG=stderr` forces the
-/// human format (e.g. `systemd-run --pty`).
-pub fn choose(journal_stream: Option<&str>, forced: Option<&str>) -> Sink {
+/// The sink for an environment: systemd sets `JOURNAL_STREAM` (`DEVICE:INODE` of the journal
+/// stream) on a service whose stdout/stderr go to the journal; as systemd.exec(5) advises, it
+/// counts only if stderr is still that stream (`stderr`: its device and inode, `None` if
+/// unknown), since a child started from the service inherits the variable but maybe not the
+/// stream. `BENTHIC_LOG=stderr|journald` forces one.
+pub fn choose(
+    journal_stream: Option<&str>,
+    stderr: Option<(u64, u64)>,
+    forced: Option<&str>,
+) -> Sink {
     match (forced, journal_stream) {
         (Some("stderr"), _) => Sink::Stderr,
         (Some("journald"), _) => Sink::Journald,
-        (_, Some(s)) if !s.is_empty() => Sink::Journald,
+        (_, Some(s)) => {
+            let parsed = s
+                .split_once(':')
+                .and_then(|(d, i)| Some((d.parse::<u64>().ok()?, i.parse::<u64>().ok()?)));
+            match (parsed, stderr) {
+                (Some(js), Some(fd)) if js == fd => Sink::Journald,
+                // Cannot tell what stderr is: trust the variable.
+                (Some(_), None) => Sink::Journald,
+                _ => Sink::Stderr,
+            }
+        }
         _ => Sink::Stderr,
     }
+}
+
+/// Device and inode of our stderr.
+fn stderr_id() -> Option<(u64, u64)> {
+    use std::os::unix::fs::MetadataExt;
+    let m = std::fs::metadata("/proc/self/fd/2").ok()?;
+    Some((m.dev(), m.ino()))
 }
 
 /// Installs the global subscriber. `default_filter` applies when `RUST_LOG` is unset or invalid.
@@ -33,7 +56,7 @@ pub fn init(default_filter: &str) -> Sink {
         || EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default_filter));
     let js = std::env::var("JOURNAL_STREAM").ok();
     let forced = std::env::var("BENTHIC_LOG").ok();
-    if choose(js.as_deref(), forced.as_deref()) == Sink::Journald {
+    if choose(js.as_deref(), stderr_id(), forced.as_deref()) == Sink::Journald {
         match tracing_journald::layer() {
             Ok(layer) => {
                 let layer = layer.with_syslog_identifier("benthic".into());
@@ -62,10 +85,23 @@ mod tests {
 
     #[test]
     fn journald_under_systemd_stderr_on_a_terminal() {
-        assert_eq!(choose(Some("8:12345"), None), Sink::Journald);
-        assert_eq!(choose(None, None), Sink::Stderr);
-        assert_eq!(choose(Some(""), None), Sink::Stderr);
-        assert_eq!(choose(Some("8:12345"), Some("stderr")), Sink::Stderr);
-        assert_eq!(choose(None, Some("journald")), Sink::Journald);
+        assert_eq!(
+            choose(Some("8:12345"), Some((8, 12345)), None),
+            Sink::Journald
+        );
+        assert_eq!(
+            choose(Some("8:12345"), Some((8, 999)), None),
+            Sink::Stderr,
+            "stderr is no longer the journal"
+        );
+        assert_eq!(choose(Some("8:12345"), None, None), Sink::Journald);
+        assert_eq!(choose(None, Some((8, 12345)), None), Sink::Stderr);
+        assert_eq!(choose(Some(""), None, None), Sink::Stderr);
+        assert_eq!(choose(Some("garbage"), None, None), Sink::Stderr);
+        assert_eq!(
+            choose(Some("8:12345"), Some((8, 12345)), Some("stderr")),
+            Sink::Stderr
+        );
+        assert_eq!(choose(None, None, Some("journald")), Sink::Journald);
     }
 }
