@@ -5,15 +5,18 @@ use benthic::calibrate::{
     CalibrateConfig, CliOptions, DegreeChoice, InputKind, iso_date_from_unix_s, run_cli,
     write_atomic,
 };
+use benthic::config::effective::Effective;
+use benthic::config::flags::RunFlags;
+use benthic::config::{DeployConfig, Overrides};
 use benthic::correction::Calibration;
 use benthic::io::clock::MonotonicClock;
 use benthic::report;
 use benthic::runtime::mission::{Mission, StartMode};
+use benthic::runtime::service::Service;
 use benthic::runtime::simulate::SimulateConfig;
 use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::vehicle::VehicleConfig;
-use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor, run_vehicle};
-use benthic::safety::{SafetyConfig, StartPolicy};
+use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor_with, run_vehicle};
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
 use benthic::sim::runner::run_closed_loop;
@@ -47,26 +50,39 @@ enum Command {
     /// The truth-model vehicle as a CAN node speaking the DBC, for closed loops over vcan;
     /// prints a JSON summary with the true deviation when it ends.
     VehicleSim(VehicleSimArgs),
+    /// Validate a deployment config (benthic.toml): print the effective configuration, or every
+    /// problem (file, field, allowed range) and exit non-zero.
+    CheckConfig(CheckConfigArgs),
+}
+
+#[derive(clap::Args)]
+struct CheckConfigArgs {
+    /// The config file, e.g. /etc/benthic/benthic.toml.
+    file: PathBuf,
+    /// Print the effective configuration as JSON instead of TOML.
+    #[arg(long)]
+    json: bool,
 }
 
 /// Options `run` and `vehicle-sim` share (both must agree on the mission).
 #[derive(clap::Args)]
 struct MissionArgs {
-    /// CAN interface, e.g. can0 or vcan0.
+    /// CAN interface, e.g. can0 or vcan0 (`run`: default the config's [can] iface).
     #[arg(long)]
-    iface: String,
-    /// Scenario TOML file, or the name of a built-in scenario (as for `sim`).
-    #[arg(long, default_value = "case1")]
-    scenario: String,
+    iface: Option<String>,
+    /// Scenario TOML file, or the name of a built-in scenario (as for `sim`; default case1).
+    #[arg(long)]
+    scenario: Option<String>,
     /// Control period in ms (default: the scenario's period_s; an override resamples the route).
     #[arg(long)]
     period_ms: Option<u64>,
     /// Run K times faster than real time (tests); both processes need the same K.
     #[arg(long, default_value_t = 1.0)]
     time_scale: f64,
-    /// flying: already driving at the reference speed at cycle 0 (as `benthic sim`); rest.
-    #[arg(long, default_value = "flying")]
-    start: String,
+    /// flying (default): already driving at the reference speed at cycle 0 (as `benthic sim`);
+    /// rest.
+    #[arg(long)]
+    start: Option<String>,
     /// Calibration TOML the controller uses (default: the embedded paper-2024 calibration).
     #[arg(long)]
     calibration: Option<PathBuf>,
@@ -88,9 +104,12 @@ struct MissionArgs {
 struct RunArgs {
     #[command(flatten)]
     mission: MissionArgs,
-    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti
-    #[arg(long, default_value = "mpc-kf")]
-    controller: String,
+    /// Deployment config (benthic.toml); the other flags override it. SIGHUP re-reads it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti (default mpc-kf)
+    #[arg(long)]
+    controller: Option<String>,
     /// Safety configuration TOML (timeouts, start policy; see docs/can.md).
     #[arg(long)]
     safety: Option<PathBuf>,
@@ -100,6 +119,10 @@ struct RunArgs {
     /// Surface-link timeout in seconds (0 = not watched).
     #[arg(long)]
     link_timeout_s: Option<f64>,
+    /// Fault injection for the watchdog test: the control tick blocks for good this many
+    /// seconds (run clock) after the start.
+    #[arg(long, hide = true)]
+    inject_hang_after_s: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -241,13 +264,12 @@ fn main() {
 
 fn run() -> Result<()> {
     let cli = Cli::parse();
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    // The service logs what it does; the offline tools only what goes wrong.
+    let default_filter = match cli.command {
+        Command::Run(_) | Command::VehicleSim(_) => "info",
+        _ => "warn",
+    };
+    benthic::logging::init(default_filter);
     match cli.command {
         Command::Sim(args) if args.chassis_test => chassis(args),
         Command::Sim(args) => sim(args),
@@ -255,7 +277,19 @@ fn run() -> Result<()> {
         Command::Calibrate(args) => calibrate(args),
         Command::Run(args) => run_on_can(args),
         Command::VehicleSim(args) => vehicle_sim(args),
+        Command::CheckConfig(args) => check_config(args),
     }
+}
+
+fn check_config(args: CheckConfigArgs) -> Result<()> {
+    let cfg = DeployConfig::load(&args.file, &Overrides::default())?;
+    let eff = Effective::of(&cfg);
+    if args.json {
+        println!("{}", eff.to_json()?);
+    } else {
+        print!("{}", eff.to_toml()?);
+    }
+    Ok(())
 }
 
 /// Today's date (UTC) from the system clock: the only clock `calibrate` reads, at the edge.
@@ -366,12 +400,13 @@ fn seconds(name: &str, s: f64) -> Result<Duration> {
 }
 
 fn mission(a: &MissionArgs) -> Result<Mission> {
-    let mut scenario = load_scenario(&a.scenario)?;
+    let mut scenario = load_scenario(a.scenario.as_deref().unwrap_or("case1"))?;
     if let Some(seed) = a.seed {
         scenario.seed = seed;
     }
-    let start = StartMode::parse(&a.start)
-        .with_context(|| format!("unknown --start {:?}; allowed: flying, rest", a.start))?;
+    let start_s = a.start.as_deref().unwrap_or("flying");
+    let start = StartMode::parse(start_s)
+        .with_context(|| format!("unknown --start {start_s:?}; allowed: flying, rest"))?;
     Ok(Mission::new(
         scenario,
         a.period_ms.map(Duration::from_millis),
@@ -379,47 +414,71 @@ fn mission(a: &MissionArgs) -> Result<Mission> {
     )?)
 }
 
-fn run_on_can(args: RunArgs) -> Result<()> {
+/// The `run` flags as overrides of the config file.
+fn run_overrides(args: &RunArgs) -> Result<Overrides> {
     let a = &args.mission;
-    let controller = ControllerChoice::parse(&args.controller).with_context(|| {
-        format!(
-            "unknown --controller {:?}; allowed: mpc, mpc-kf, mpc-akf, mpc-akf-d, nmpc, nmpc-rti",
-            args.controller
-        )
-    })?;
-    let mut safety = match &args.safety {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read safety config {}", p.display()))?;
-            toml::from_str::<SafetyConfig>(&text)
-                .with_context(|| format!("{}: invalid safety config", p.display()))?
-        }
-        None => SafetyConfig::default(),
+    let safety = match &args.safety {
+        Some(p) => Some((
+            p.clone(),
+            std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read safety config {}", p.display()))?,
+        )),
+        None => None,
     };
-    if args.auto_start {
-        safety.start = StartPolicy::Auto;
-    }
-    if let Some(t) = args.link_timeout_s {
-        safety.link_timeout_s = t;
-    }
+    let flags = RunFlags {
+        iface: a.iface.clone(),
+        scenario: a.scenario.clone(),
+        period_ms: a.period_ms,
+        start: a.start.clone(),
+        seed: a.seed,
+        calibration: a.calibration.clone(),
+        no_correction: a.no_correction,
+        controller: args.controller.clone(),
+        safety,
+        auto_start: args.auto_start,
+        link_timeout_s: args.link_timeout_s,
+    };
+    let cwd = std::env::current_dir().context("cannot read the working directory")?;
+    Ok(flags.overrides(&cwd)?)
+}
+
+fn run_on_can(args: RunArgs) -> Result<()> {
+    let overrides = run_overrides(&args)?;
+    let cfg = match &args.config {
+        Some(path) => DeployConfig::load(path, &overrides)?,
+        None => DeployConfig::from_overrides(&overrides)?,
+    };
+    let a = &args.mission;
     let run = RunConfig {
+        deadline_fraction: cfg.controller.deadline_fraction,
         exit_on_done: a.exit_on_done,
         max_duration: a
             .max_duration_s
             .map(|s| seconds("--max-duration-s", s))
             .transpose()?,
-        ..RunConfig::default()
+        link: cfg.link(),
     };
-    let summary = run_supervisor(RunOptions {
-        iface: a.iface.clone(),
-        mission: mission(a)?,
-        controller,
-        correction: !a.no_correction,
-        calibration: load_calibration(a.calibration.as_ref())?,
-        safety,
-        time_scale: a.time_scale,
-        run,
-    })?;
+    let hang_after = args
+        .inject_hang_after_s
+        .map(|s| seconds("--inject-hang-after-s", s))
+        .transpose()?;
+    let reload = args.config.clone().map(|p| (p, overrides.clone()));
+    let service = Service::systemd(&cfg, reload, a.time_scale, hang_after);
+    let codec = cfg.codec()?;
+    let summary = run_supervisor_with(
+        RunOptions {
+            iface: cfg.can.iface.clone(),
+            mission: cfg.mission.clone(),
+            controller: cfg.controller.kind,
+            correction: cfg.controller.correction,
+            calibration: cfg.calibration.clone(),
+            safety: cfg.safety.clone(),
+            time_scale: a.time_scale,
+            run,
+        },
+        codec,
+        service,
+    )?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(())
 }
@@ -427,7 +486,7 @@ fn run_on_can(args: RunArgs) -> Result<()> {
 fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
     let a = &args.mission;
     let summary = run_vehicle(VehicleOptions {
-        iface: a.iface.clone(),
+        iface: a.iface.clone().context("vehicle-sim needs --iface")?,
         mission: mission(a)?,
         calibration: load_calibration(a.calibration.as_ref())?,
         correction: !a.no_correction,

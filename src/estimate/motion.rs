@@ -47,6 +47,24 @@ pub struct ProcessNoise {
     pub heading_rad2_per_rad: f64,
 }
 
+impl ProcessNoise {
+    /// From the config; with disturbance states the current's share of the position noise is
+    /// modelled by them and only the residual remains.
+    pub fn of(cfg: &super::EstimatorConfig, disturbance: bool) -> Self {
+        Self {
+            along_m2_per_m: cfg.along_track_var_m2_per_m,
+            cross_m2_per_m: cfg.cross_track_var_m2_per_m,
+            position_m2_per_s: if disturbance {
+                cfg.disturbance.residual_position_var_m2_per_s
+            } else {
+                cfg.position_var_m2_per_s
+            },
+            heading_rad2_per_s: cfg.heading_var_rad2_per_s,
+            heading_rad2_per_rad: cfg.heading_var_rad2_per_rad,
+        }
+    }
+}
+
 /// The disturbance model in use, when the filter estimates disturbances.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DisturbanceModel {

@@ -294,17 +294,7 @@ impl PoseFilter {
         let params = Params {
             kind,
             disturbance,
-            process: ProcessNoise {
-                along_m2_per_m: cfg.along_track_var_m2_per_m,
-                cross_m2_per_m: cfg.cross_track_var_m2_per_m,
-                position_m2_per_s: if disturbance.is_some() {
-                    cfg.disturbance.residual_position_var_m2_per_s
-                } else {
-                    cfg.position_var_m2_per_s
-                },
-                heading_rad2_per_s: cfg.heading_var_rad2_per_s,
-                heading_rad2_per_rad: cfg.heading_var_rad2_per_rad,
-            },
+            process: ProcessNoise::of(cfg, disturbance.is_some()),
             heading: cfg.heading_params(),
             ins: cfg.position_params(&cfg.ins_position),
             usbl: cfg.position_params(&cfg.usbl),
@@ -323,6 +313,14 @@ impl PoseFilter {
             history: History::new(cfg.history_capacity, core, t0),
             stats: FilterStats::default(),
         })
+    }
+
+    /// New process noises (a reload): the state, covariance and history are kept; later
+    /// predictions (and replays of delayed fixes) use the new values. Validated first.
+    pub fn set_process_noise(&mut self, cfg: &EstimatorConfig) -> Result<(), EstimateError> {
+        cfg.validate()?;
+        self.params.process = ProcessNoise::of(cfg, self.params.disturbance.is_some());
+        Ok(())
     }
 
     /// Propagates from the filter's time to `t` with `odometry` (from the corrected track speeds)

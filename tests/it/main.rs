@@ -2,6 +2,8 @@
 mod calibrate;
 mod cli;
 mod closed_loop;
+mod config;
 mod disturbance;
 mod fuzz;
 mod replan;
+mod systemd;
