@@ -10,6 +10,8 @@ pub mod io;
 pub mod metrics;
 pub mod model;
 pub mod plan;
+pub mod record;
+pub mod replay;
 pub mod report;
 pub mod route;
 pub mod runtime;

@@ -12,8 +12,8 @@ use benthic::runtime::mission::{Mission, StartMode};
 use benthic::runtime::simulate::SimulateConfig;
 use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::vehicle::VehicleConfig;
-use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor, run_vehicle};
-use benthic::safety::{SafetyConfig, StartPolicy};
+use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor_recorded, run_vehicle_recorded};
+use benthic::safety::SafetyConfig;
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
 use benthic::sim::runner::run_closed_loop;
@@ -21,6 +21,12 @@ use benthic::supervisor::ControllerChoice;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::time::Duration;
+
+#[path = "cli/record.rs"]
+mod record_cli;
+use benthic::record::mcap_sink::Node;
+use benthic::record::recipe::RunRecipe;
+use record_cli::{load_safety, parse_controller, recipe_of};
 
 #[derive(Parser)]
 #[command(
@@ -47,6 +53,9 @@ enum Command {
     /// The truth-model vehicle as a CAN node speaking the DBC, for closed loops over vcan;
     /// prints a JSON summary with the true deviation when it ends.
     VehicleSim(VehicleSimArgs),
+    /// Replay a recording (MCAP) or candump log through the supervisor core (--check compares
+    /// every output), or play its inputs onto a CAN interface (--onto).
+    Replay(record_cli::ReplayArgs),
 }
 
 /// Options `run` and `vehicle-sim` share (both must agree on the mission).
@@ -82,6 +91,8 @@ struct MissionArgs {
     /// End when the supervisor reports Done.
     #[arg(long)]
     exit_on_done: bool,
+    #[command(flatten)]
+    record: record_cli::RecordArgs,
 }
 
 #[derive(clap::Args)]
@@ -100,6 +111,9 @@ struct RunArgs {
     /// Surface-link timeout in seconds (0 = not watched).
     #[arg(long)]
     link_timeout_s: Option<f64>,
+    /// Also write every frame received and sent as a `candump -l` log.
+    #[arg(long)]
+    candump: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -183,6 +197,11 @@ struct SimArgs {
     /// Chassis test: σ of the track-speed measurement in m/s (default 0.005).
     #[arg(long, requires = "chassis_test")]
     chassis_noise_mps: Option<f64>,
+    #[command(flatten)]
+    record: record_cli::RecordArgs,
+    /// With --record: pace the run at K× real time (default: as fast as possible).
+    #[arg(long, requires = "record")]
+    time_scale: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -250,11 +269,15 @@ fn run() -> Result<()> {
         .init();
     match cli.command {
         Command::Sim(args) if args.chassis_test => chassis(args),
+        Command::Sim(args) if args.record.record.is_some() => sim_record(args),
         Command::Sim(args) => sim(args),
         Command::Plan(args) => plan(args),
         Command::Calibrate(args) => calibrate(args),
         Command::Run(args) => run_on_can(args),
         Command::VehicleSim(args) => vehicle_sim(args),
+        Command::Replay(args) => {
+            record_cli::replay_cmd(&args, &|| record_cli::replay_recipe(&args))
+        }
     }
 }
 
@@ -379,29 +402,57 @@ fn mission(a: &MissionArgs) -> Result<Mission> {
     )?)
 }
 
+fn mission_recipe(
+    a: &MissionArgs,
+    controller: ControllerChoice,
+    safety: SafetyConfig,
+) -> Result<RunRecipe> {
+    recipe_of(
+        &a.scenario,
+        a.seed,
+        a.period_ms,
+        &a.start,
+        a.calibration.as_ref(),
+        !a.no_correction,
+        controller,
+        safety,
+        a.time_scale,
+    )
+}
+
+fn obstacles(m: &Mission) -> Vec<(f64, f64, f64)> {
+    m.scenario
+        .obstacles
+        .iter()
+        .map(|o| (o.centre_x_m, o.centre_y_m, o.radius_m))
+        .collect()
+}
+
+fn sim_record(args: SimArgs) -> Result<()> {
+    let controller = match args.controller.as_str() {
+        "all" | "paper" => ControllerChoice::MpcKf,
+        s => parse_controller(s)?,
+    };
+    let k = args.time_scale.unwrap_or(1.0);
+    benthic::runtime::mission::check_time_scale(k)?;
+    let recipe = recipe_of(
+        &args.scenario,
+        args.seed,
+        None,
+        "flying",
+        args.calibration.as_ref(),
+        !args.no_correction,
+        controller,
+        SafetyConfig::unattended(),
+        k,
+    )?;
+    record_cli::sim_record(&recipe, &args.record, args.time_scale, args.json)
+}
+
 fn run_on_can(args: RunArgs) -> Result<()> {
     let a = &args.mission;
-    let controller = ControllerChoice::parse(&args.controller).with_context(|| {
-        format!(
-            "unknown --controller {:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti",
-            args.controller
-        )
-    })?;
-    let mut safety = match &args.safety {
-        Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read safety config {}", p.display()))?;
-            toml::from_str::<SafetyConfig>(&text)
-                .with_context(|| format!("{}: invalid safety config", p.display()))?
-        }
-        None => SafetyConfig::default(),
-    };
-    if args.auto_start {
-        safety.start = StartPolicy::Auto;
-    }
-    if let Some(t) = args.link_timeout_s {
-        safety.link_timeout_s = t;
-    }
+    let controller = parse_controller(&args.controller)?;
+    let safety = load_safety(args.safety.as_ref(), args.auto_start, args.link_timeout_s)?;
     let run = RunConfig {
         exit_on_done: a.exit_on_done,
         max_duration: a
@@ -410,44 +461,66 @@ fn run_on_can(args: RunArgs) -> Result<()> {
             .transpose()?,
         ..RunConfig::default()
     };
-    let summary = run_supervisor(RunOptions {
-        iface: a.iface.clone(),
-        mission: mission(a)?,
-        controller,
-        correction: !a.no_correction,
-        calibration: load_calibration(a.calibration.as_ref())?,
-        safety,
-        time_scale: a.time_scale,
-        run,
-    })?;
-    println!("{}", serde_json::to_string(&summary)?);
+    let recipe = mission_recipe(a, controller, safety.clone())?;
+    let mission = recipe.mission()?;
+    let mut tee = record_cli::recorders(
+        &a.record,
+        args.candump
+            .as_ref()
+            .map(|p| (p, a.iface.as_str(), a.time_scale)),
+        &recipe,
+        Node::Supervisor,
+        obstacles(&mission),
+    )?;
+    let summary = run_supervisor_recorded(
+        RunOptions {
+            iface: a.iface.clone(),
+            mission,
+            controller,
+            correction: !a.no_correction,
+            calibration: load_calibration(a.calibration.as_ref())?,
+            safety,
+            time_scale: a.time_scale,
+            run,
+        },
+        &mut tee,
+    )?;
+    let v = record_cli::with_record(serde_json::to_value(&summary)?, &mut tee)?;
+    println!("{v}");
     Ok(())
 }
 
 fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
     let a = &args.mission;
-    let summary = run_vehicle(VehicleOptions {
-        iface: a.iface.clone(),
-        mission: mission(a)?,
-        calibration: load_calibration(a.calibration.as_ref())?,
-        correction: !a.no_correction,
-        time_scale: a.time_scale,
-        vehicle: VehicleConfig {
-            silence_encoders_after: args
-                .silence_encoders_after_s
-                .map(|s| seconds("--silence-encoders-after-s", s))
-                .transpose()?,
-            ..VehicleConfig::default()
+    let m = mission(a)?;
+    let recipe = mission_recipe(a, ControllerChoice::MpcKf, SafetyConfig::default())?;
+    let mut tee = record_cli::recorders(&a.record, None, &recipe, Node::Vehicle, obstacles(&m))?;
+    let summary = run_vehicle_recorded(
+        VehicleOptions {
+            iface: a.iface.clone(),
+            mission: m,
+            calibration: load_calibration(a.calibration.as_ref())?,
+            correction: !a.no_correction,
+            time_scale: a.time_scale,
+            vehicle: VehicleConfig {
+                silence_encoders_after: args
+                    .silence_encoders_after_s
+                    .map(|s| seconds("--silence-encoders-after-s", s))
+                    .transpose()?,
+                ..VehicleConfig::default()
+            },
+            simulate: SimulateConfig {
+                exit_on_done: a.exit_on_done,
+                max_duration: a
+                    .max_duration_s
+                    .map(|s| seconds("--max-duration-s", s))
+                    .transpose()?,
+            },
         },
-        simulate: SimulateConfig {
-            exit_on_done: a.exit_on_done,
-            max_duration: a
-                .max_duration_s
-                .map(|s| seconds("--max-duration-s", s))
-                .transpose()?,
-        },
-    })?;
-    println!("{}", serde_json::to_string(&summary)?);
+        &mut tee,
+    )?;
+    let v = record_cli::with_record(serde_json::to_value(&summary)?, &mut tee)?;
+    println!("{v}");
     Ok(())
 }
 

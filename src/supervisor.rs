@@ -274,6 +274,17 @@ impl Supervisor {
         self
     }
 
+    /// Pose-filter covariance over (x, y, heading), row-major; `None` without a filter (raw
+    /// pass-through) or before it has a pose. For recordings.
+    pub fn estimate_covariance(&self) -> Option<[[f64; 3]; 3]> {
+        let p = self.filter.as_ref()?.covariance();
+        Some([
+            [p[(0, 0)], p[(0, 1)], p[(0, 2)]],
+            [p[(1, 0)], p[(1, 1)], p[(1, 2)]],
+            [p[(2, 0)], p[(2, 1)], p[(2, 2)]],
+        ])
+    }
+
     /// The route being followed, when re-planning is on.
     pub fn route(&self) -> Option<&crate::route::path::Path> {
         self.replan.as_ref().map(|r| r.replanner.path())

@@ -9,6 +9,7 @@
 
 pub mod clock;
 pub mod core;
+pub mod inproc;
 pub mod mission;
 pub mod simulate;
 pub mod stats;
@@ -94,7 +95,7 @@ fn runtime() -> Result<tokio::runtime::Runtime, RuntimeError> {
 }
 
 /// Resolves on SIGINT or SIGTERM (or never, if the handlers cannot be installed).
-async fn shutdown_signal() {
+pub async fn shutdown_signal() {
     let term = async {
         match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
             Ok(mut s) => {
@@ -119,6 +120,14 @@ async fn shutdown_signal() {
 
 /// `benthic run`: the supervisor on `opts.iface` until done, a signal or the duration limit.
 pub fn run_supervisor(opts: RunOptions) -> Result<RunSummary, RuntimeError> {
+    run_supervisor_recorded(opts, &mut crate::record::NoRecorder)
+}
+
+/// As [`run_supervisor`], recording into `rec` (finished by the caller).
+pub fn run_supervisor_recorded(
+    opts: RunOptions,
+    rec: &mut dyn crate::record::Recorder,
+) -> Result<RunSummary, RuntimeError> {
     check_iface(&opts.iface)?;
     check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
     let sup = opts.mission.supervisor(
@@ -138,12 +147,28 @@ pub fn run_supervisor(opts: RunOptions) -> Result<RunSummary, RuntimeError> {
             },
             opts.run.link,
         );
-        supervise::supervise(&mut core, &mut link, &clock, &opts.run, shutdown_signal()).await
+        supervise::supervise_recorded(
+            &mut core,
+            &mut link,
+            &clock,
+            &opts.run,
+            shutdown_signal(),
+            rec,
+        )
+        .await
     }))
 }
 
 /// `benthic vehicle-sim`: the truth model on `opts.iface`.
 pub fn run_vehicle(opts: VehicleOptions) -> Result<VehicleSummary, RuntimeError> {
+    run_vehicle_recorded(opts, &mut crate::record::NoRecorder)
+}
+
+/// As [`run_vehicle`], recording into `rec` (finished by the caller).
+pub fn run_vehicle_recorded(
+    opts: VehicleOptions,
+    rec: &mut dyn crate::record::Recorder,
+) -> Result<VehicleSummary, RuntimeError> {
     check_iface(&opts.iface)?;
     check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
     let launch = opts
@@ -159,12 +184,13 @@ pub fn run_vehicle(opts: VehicleOptions) -> Result<VehicleSummary, RuntimeError>
             },
             crate::io::link::LinkConfig::default(),
         );
-        simulate::simulate(
+        simulate::simulate_recorded(
             &mut sim,
             &mut link,
             &clock,
             &opts.simulate,
             shutdown_signal(),
+            rec,
         )
         .await
     }))

@@ -6,6 +6,7 @@ use crate::io::frame::StatusMode;
 use crate::io::link::{Link, LinkEvent, LinkStats};
 use crate::io::socket::BusOpener;
 use crate::metrics::TrackingMetrics;
+use crate::record::{NoRecorder, Recorder};
 use crate::runtime::clock::ScaledClock;
 use crate::runtime::stats::CodecCounts;
 use crate::runtime::supervise::EndCause;
@@ -53,6 +54,19 @@ pub async fn simulate<O: BusOpener>(
     cfg: &SimulateConfig,
     shutdown: impl Future<Output = ()>,
 ) -> VehicleSummary {
+    simulate_recorded(sim, link, clock, cfg, shutdown, &mut NoRecorder).await
+}
+
+/// As [`simulate`], handing every frame (and the truth at 10 Hz) to `rec`.
+pub async fn simulate_recorded<O: BusOpener>(
+    sim: &mut VehicleSim,
+    link: &mut Link<O>,
+    clock: &ScaledClock,
+    cfg: &SimulateConfig,
+    shutdown: impl Future<Output = ()>,
+    rec: &mut dyn Recorder,
+) -> VehicleSummary {
+    let mut substeps = 0u32;
     let mut ticker = tokio::time::interval(clock.to_wall(SUBSTEP));
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut out = Vec::with_capacity(64);
@@ -66,8 +80,14 @@ pub async fn simulate<O: BusOpener>(
                 let now = clock.now();
                 sim.advance(now, &mut out);
                 for f in out.drain(..) {
+                    rec.tx(&f, now);
                     link.send(f);
                 }
+                substeps = (substeps + 1) % 10;
+                if substeps == 0 {
+                    rec.truth(now, &sim.plant().state().pose);
+                }
+                rec.poll(now);
                 if cfg.exit_on_done && sim.last_status() == Some(StatusMode::Done) {
                     break EndCause::Done;
                 }
@@ -77,8 +97,11 @@ pub async fn simulate<O: BusOpener>(
             }
             ev = link.next() => {
                 if let LinkEvent::Frame { frame, .. } = ev {
-                    sim.on_frame(&frame, clock.now(), &mut out);
+                    let now = clock.now();
+                    rec.rx(&frame, now);
+                    sim.on_frame(&frame, now, &mut out);
                     for f in out.drain(..) {
+                        rec.tx(&f, now);
                         link.send(f);
                     }
                 }

@@ -10,6 +10,7 @@
 use crate::io::clock::Clock;
 use crate::io::link::{Link, LinkConfig, LinkEvent, LinkStats};
 use crate::io::socket::BusOpener;
+use crate::record::{NoRecorder, Recorder};
 use crate::runtime::clock::ScaledClock;
 use crate::runtime::core::{CoreStats, RuntimeCore};
 use crate::runtime::stats::{CodecCounts, DeadlineMonitor, DeadlineStats, Percentiles};
@@ -101,6 +102,18 @@ pub async fn supervise<O: BusOpener>(
     cfg: &RunConfig,
     shutdown: impl Future<Output = ()>,
 ) -> RunSummary {
+    supervise_recorded(core, link, clock, cfg, shutdown, &mut NoRecorder).await
+}
+
+/// As [`supervise`], handing every frame and tick to `rec` (see `crate::record`).
+pub async fn supervise_recorded<O: BusOpener>(
+    core: &mut RuntimeCore,
+    link: &mut Link<O>,
+    clock: &ScaledClock,
+    cfg: &RunConfig,
+    shutdown: impl Future<Output = ()>,
+    rec: &mut dyn Recorder,
+) -> RunSummary {
     let period = core.supervisor().config().period;
     let wall_period = clock.to_wall(period);
     let mut monitor = DeadlineMonitor::new(wall_period, cfg.deadline_fraction);
@@ -125,7 +138,7 @@ pub async fn supervise<O: BusOpener>(
                     break EndCause::MaxDuration;
                 }
                 // Everything that arrived before the tick belongs to it.
-                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev));
+                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev, rec));
                 let t = core.tick(now);
                 let stepped = Instant::now();
                 link.send(t.setpoint);
@@ -133,6 +146,11 @@ pub async fn supervise<O: BusOpener>(
                 let sent = Instant::now();
                 if let Some(s) = t.status {
                     link.send(s);
+                }
+                rec.tick(now, &t, core.supervisor());
+                rec.tx(&t.setpoint, now);
+                if let Some(s) = &t.status {
+                    rec.tx(s, now);
                 }
                 ticks += 1;
                 monitor.record(started - due, sent - due);
@@ -149,7 +167,7 @@ pub async fn supervise<O: BusOpener>(
                     break EndCause::Done;
                 }
             }
-            ev = link.next() => on_link_event(core, clock, ev),
+            ev = link.next() => on_link_event(core, clock, ev, rec),
         }
     };
     let sup = core.supervisor();
@@ -178,10 +196,16 @@ pub async fn supervise<O: BusOpener>(
     }
 }
 
-fn on_link_event(core: &mut RuntimeCore, clock: &ScaledClock, ev: LinkEvent) {
+fn on_link_event(
+    core: &mut RuntimeCore,
+    clock: &ScaledClock,
+    ev: LinkEvent,
+    rec: &mut dyn Recorder,
+) {
     match ev {
         LinkEvent::Frame { frame, kernel_time } => {
             let at = kernel_time.map_or_else(|| clock.now(), |k| clock.from_kernel(k));
+            rec.rx(&frame, at);
             core.on_frame(&frame, at);
         }
         LinkEvent::Up => tracing::info!("CAN link up"),

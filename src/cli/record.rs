@@ -1,0 +1,465 @@
+//! The command-line side of recording and replay (part of the `benthic` binary): the
+//! `--record`/`--candump` options of `run`, `sim` and `vehicle-sim`, the in-process
+//! `sim --record` loop with signal handling and optional pacing, and `benthic replay`.
+
+use anyhow::{Context, Result, bail};
+use benthic::io::clock::{Clock, MonotonicClock};
+use benthic::record::candump_sink::CandumpRecorder;
+use benthic::record::mcap_sink::{McapConfig, McapRecorder, Node};
+use benthic::record::recipe::{RunRecipe, Source};
+use benthic::record::{Recorder, Tee};
+use benthic::replay::driver::{CheckOptions, replay};
+use benthic::replay::{Format, Log, candump_log, detect, following_parts, mcap_log, onto};
+use benthic::runtime::inproc::InProcLoop;
+use benthic::safety::{SafetyConfig, StartPolicy};
+use benthic::supervisor::ControllerChoice;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+/// Recording options shared by `run`, `sim` and `vehicle-sim`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct RecordArgs {
+    /// Record an MCAP file (channels and replay: docs/recording.md).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
+    /// Rotate the recording into a new part at this size (MB).
+    #[arg(long, requires = "record")]
+    pub rotate_mb: Option<f64>,
+    /// Rotate the recording into a new part after this much log time (s).
+    #[arg(long, requires = "record")]
+    pub rotate_s: Option<f64>,
+}
+
+fn unix_now() -> Duration {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap_or_default()
+}
+
+fn mcap_config(args: &RecordArgs, path: PathBuf, node: Node) -> Result<McapConfig> {
+    let mut cfg = McapConfig::new(path, node);
+    if let Some(mb) = args.rotate_mb {
+        if !(mb.is_finite() && mb > 0.0) {
+            bail!("--rotate-mb = {mb} is not a positive size");
+        }
+        cfg.rotate_bytes = Some((mb * 1e6) as u64);
+    }
+    if let Some(s) = args.rotate_s {
+        cfg.rotate_log = Some(
+            Duration::try_from_secs_f64(s)
+                .map_err(|_| anyhow::anyhow!("--rotate-s = {s} is not a duration"))?,
+        );
+    }
+    Ok(cfg)
+}
+
+/// The recorders a run asked for (an empty [`Tee`] when none).
+pub fn recorders(
+    args: &RecordArgs,
+    candump: Option<(&PathBuf, &str, f64)>,
+    recipe: &RunRecipe,
+    node: Node,
+    obstacles: Vec<(f64, f64, f64)>,
+) -> Result<Tee> {
+    let mut tee = Tee::default();
+    let started = unix_now();
+    if let Some(p) = &args.record {
+        let cfg = mcap_config(args, p.clone(), node)?;
+        let r = McapRecorder::create(
+            cfg,
+            recipe.to_json(),
+            started.as_nanos() as u64,
+            Box::new(MonotonicClock::default()),
+            obstacles,
+        )?;
+        tee.0.push(Box::new(r));
+    }
+    if let Some((path, iface, k)) = candump {
+        let r = CandumpRecorder::create(
+            path.clone(),
+            iface,
+            started,
+            k,
+            Box::new(MonotonicClock::default()),
+        )?;
+        tee.0.push(Box::new(r));
+    }
+    Ok(tee)
+}
+
+/// Adds `"record": …` to a JSON summary when something was recorded.
+pub fn with_record(summary: serde_json::Value, tee: &mut Tee) -> Result<serde_json::Value> {
+    if tee.0.is_empty() {
+        return Ok(summary);
+    }
+    let rec = tee.finish().context("recording")?;
+    let mut v = summary;
+    if let Some(o) = v.as_object_mut() {
+        o.insert("record".into(), serde_json::to_value(rec)?);
+    }
+    Ok(v)
+}
+
+/// Sets the flag on SIGINT/SIGTERM (a thread with its own signal-driving runtime).
+fn signal_flag() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    let f = flag.clone();
+    std::thread::spawn(move || {
+        match tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+        {
+            Ok(rt) => {
+                rt.block_on(benthic::runtime::shutdown_signal());
+                f.store(true, Ordering::SeqCst);
+            }
+            Err(e) => tracing::warn!(error = %e, "no signal handling for sim --record"),
+        }
+    });
+    flag
+}
+
+/// `benthic sim --record FILE`: the in-process frame loop, recorded. `time_scale`: pace the
+/// virtual time at K× wall time (None: as fast as possible).
+pub fn sim_record(
+    recipe: &RunRecipe,
+    args: &RecordArgs,
+    paced: Option<f64>,
+    json: bool,
+) -> Result<()> {
+    let mut lp = InProcLoop::from_recipe(recipe)?;
+    let obstacles = lp
+        .sim()
+        .mission()
+        .scenario
+        .obstacles
+        .iter()
+        .map(|o| (o.centre_x_m, o.centre_y_m, o.radius_m))
+        .collect();
+    let mut tee = recorders(args, None, recipe, Node::Sim, obstacles)?;
+    if let Some(p) = &args.record {
+        eprintln!("benthic: recording to {}", p.display());
+    }
+    let stop = signal_flag();
+    let wall = MonotonicClock::default();
+    let mut interrupted = false;
+    while !lp.finished() {
+        if stop.load(Ordering::Relaxed) {
+            interrupted = true;
+            break;
+        }
+        lp.step(&mut tee);
+        if let Some(k) = paced {
+            let due = lp.now().div_f64(k);
+            let now = wall.now();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+            tee.poll(lp.now());
+        }
+    }
+    let mut v = serde_json::to_value(lp.summary(recipe.correction))?;
+    if let Some(o) = v.as_object_mut() {
+        o.insert("interrupted".into(), interrupted.into());
+    }
+    let v = with_record(v, &mut tee)?;
+    if json {
+        println!("{v}");
+    } else {
+        let t = &v["tracking"];
+        println!(
+            "{} {} (frames in process): {} ticks, final mode {}, deviation max {:.3} m, rms {:.3} m",
+            v["scenario"].as_str().unwrap_or(""),
+            v["controller"].as_str().unwrap_or(""),
+            v["ticks"],
+            v["final_mode"].as_str().unwrap_or(""),
+            t["max_m"].as_f64().unwrap_or(f64::NAN),
+            t["rms_m"].as_f64().unwrap_or(f64::NAN)
+        );
+        if let Some(p) = &args.record {
+            println!("recorded {}", p.display());
+        }
+    }
+    Ok(())
+}
+
+/// `benthic replay` options.
+#[derive(clap::Args)]
+pub struct ReplayArgs {
+    /// MCAP recording(s) or candump log(s); the rotated parts of an MCAP file (`a-0001.mcap`, …)
+    /// are read after it automatically.
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// Compare every replayed output frame with the recorded one.
+    #[arg(long)]
+    pub check: bool,
+    /// Play the input frames onto this (v)can interface with their original timing instead.
+    #[arg(long)]
+    pub onto: Option<String>,
+    /// --onto: R times faster than recorded.
+    #[arg(long, default_value_t = 1.0, requires = "onto")]
+    pub rate: f64,
+    /// Write the readable part of a damaged (killed-writer) MCAP file here, finished.
+    #[arg(long)]
+    pub recover: Option<PathBuf>,
+    /// candump logs: setpoint tolerance of --check in rad/s (0 = identical frames).
+    #[arg(long, default_value_t = 0.0)]
+    pub tolerance_rad_s: f64,
+    /// candump logs (no recipe inside): the recorded run's configuration, as for `run`.
+    #[arg(long, default_value = "case1")]
+    pub scenario: String,
+    #[arg(long, default_value = "mpc-kf")]
+    pub controller: String,
+    #[arg(long)]
+    pub period_ms: Option<u64>,
+    #[arg(long, default_value = "flying")]
+    pub start: String,
+    #[arg(long)]
+    pub calibration: Option<PathBuf>,
+    #[arg(long)]
+    pub no_correction: bool,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long)]
+    pub safety: Option<PathBuf>,
+    #[arg(long)]
+    pub auto_start: bool,
+    #[arg(long)]
+    pub link_timeout_s: Option<f64>,
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn read_log(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunRecipe>) -> Result<Log> {
+    let first = &args.logs[0];
+    let head = std::fs::read(first).with_context(|| format!("cannot read {}", first.display()))?;
+    match detect(first, &head[..head.len().min(8192)])? {
+        Format::Mcap => {
+            let mut paths = args.logs.clone();
+            if paths.len() == 1 {
+                paths.extend(following_parts(first));
+            }
+            Ok(mcap_log::read(&paths)?)
+        }
+        Format::Candump => {
+            let (mut log, skipped) = candump_log::read(&args.logs, args.time_scale)?;
+            if skipped > 0 {
+                eprintln!("benthic replay: {skipped} remote/error/29-bit frames skipped");
+            }
+            log.recipe = Some(candump_recipe()?);
+            Ok(log)
+        }
+    }
+}
+
+fn progress_bar(ticks: u64) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    if ticks < 2000 || !std::io::stderr().is_terminal() {
+        return indicatif::ProgressBar::hidden();
+    }
+    let style = indicatif::ProgressStyle::with_template(
+        "replay {bar:40} {pos}/{len} ticks {per_sec} eta {eta}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    indicatif::ProgressBar::new(ticks).with_style(style)
+}
+
+/// `benthic replay`.
+pub fn replay_cmd(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunRecipe>) -> Result<()> {
+    if let Some(out) = &args.recover {
+        let r = mcap_log::recover(&args.logs[0], out)?;
+        eprintln!(
+            "benthic replay: recovered {} messages from {} into {}{}",
+            r.messages,
+            r.input.display(),
+            r.output.display(),
+            r.loss.as_ref().map_or(String::new(), |l| format!(
+                " ({} bytes of an unfinished chunk lost after {:.3} s)",
+                l.truncated_bytes, l.last_message_s
+            ))
+        );
+        if args.json && !args.check && args.onto.is_none() {
+            println!("{}", serde_json::to_string(&r)?);
+            return Ok(());
+        }
+    }
+    let log = read_log(args, candump_recipe)?;
+    for (p, l) in &log.losses {
+        eprintln!(
+            "benthic replay: {} was not finished (writer killed?): read up to the last complete \
+             chunk, {} bytes after it lost; last message at {:.3} s",
+            p.display(),
+            l.truncated_bytes,
+            l.last_message_s
+        );
+    }
+    if let Some(iface) = &args.onto {
+        let s = onto::play_onto(&log, iface, args.rate)?;
+        println!("{}", serde_json::to_string(&s)?);
+        return Ok(());
+    }
+    let Some(recipe) = log.recipe.clone() else {
+        bail!(
+            "{}: no recipe in the recording (a vehicle-sim log?): nothing to replay through the supervisor",
+            log.files[0].display()
+        );
+    };
+    if log.ticks() == 0 {
+        bail!("{}: no control ticks in the log", log.files[0].display());
+    }
+    let bar = progress_bar(log.ticks() as u64);
+    let wall = MonotonicClock::default();
+    let opts = CheckOptions {
+        check: args.check,
+        tolerance_rad_s: args.tolerance_rad_s,
+    };
+    let s = replay(&log, &recipe, opts, &wall, &mut |n| bar.set_position(n))?;
+    bar.finish_and_clear();
+    if args.json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        println!(
+            "replayed {} ticks, {} input frames, {:.1} s of log in {:.3} s ({:.0}x real time); final mode {}; cross-track rms {:.3} m, max {:.3} m",
+            s.ticks,
+            s.rx_frames,
+            s.duration_s,
+            s.wall_s,
+            s.speed_x,
+            s.final_mode.as_str(),
+            s.cross_track_rms_m,
+            s.cross_track_max_m
+        );
+        if let Some(c) = &s.check {
+            println!(
+                "check ({}): {}/{} setpoints identical, {} within tolerance, max diff {:.4} rad/s; {}/{} statuses identical (solve time masked)",
+                c.mode,
+                c.setpoints_identical,
+                c.setpoints_compared,
+                c.setpoints_within_tolerance,
+                c.setpoint_max_diff_rad_s,
+                c.statuses_identical,
+                c.statuses_compared
+            );
+        }
+    }
+    if let Some(c) = &s.check
+        && !c.passed
+    {
+        match &c.first_difference {
+            Some(d) => bail!(
+                "replay --check failed: first difference at tick {} (t = {:.3} s), {}: recorded {} ({}), replayed {} ({})",
+                d.tick,
+                d.time_s,
+                d.frame,
+                d.recorded,
+                d.recorded_value,
+                d.replayed,
+                d.replayed_value
+            ),
+            None => bail!("replay --check failed: no recorded setpoints to compare"),
+        }
+    }
+    Ok(())
+}
+
+fn read(path: &std::path::Path, what: &str) -> Result<String> {
+    std::fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))
+}
+
+/// Where a scenario spec comes from, as `load_scenario` resolves it.
+pub fn scenario_source(spec: &str) -> Result<Source> {
+    let path = std::path::Path::new(spec);
+    Ok(if spec.ends_with(".toml") || path.exists() {
+        Source::Text {
+            origin: path.display().to_string(),
+            text: read(path, "scenario")?,
+        }
+    } else {
+        Source::Builtin(spec.to_string())
+    })
+}
+
+pub fn calibration_source(path: Option<&PathBuf>) -> Result<Source> {
+    Ok(match path {
+        Some(p) => Source::Text {
+            origin: p.display().to_string(),
+            text: read(p, "calibration")?,
+        },
+        None => Source::Builtin(benthic::record::recipe::DEFAULT_CALIBRATION.to_string()),
+    })
+}
+
+/// The recipe of a run: what a recording stores to rebuild its core.
+#[allow(clippy::too_many_arguments)]
+pub fn recipe_of(
+    scenario: &str,
+    seed: Option<u64>,
+    period_ms: Option<u64>,
+    start: &str,
+    calibration: Option<&PathBuf>,
+    correction: bool,
+    controller: ControllerChoice,
+    safety: SafetyConfig,
+    time_scale: f64,
+) -> Result<RunRecipe> {
+    Ok(RunRecipe {
+        scenario: scenario_source(scenario)?,
+        seed,
+        period_ns: period_ms.map(|ms| ms.saturating_mul(1_000_000)),
+        start: start.to_string(),
+        controller,
+        correction,
+        calibration: calibration_source(calibration)?,
+        safety,
+        time_scale,
+    })
+}
+
+pub fn parse_controller(s: &str) -> Result<ControllerChoice> {
+    ControllerChoice::parse(s).with_context(|| {
+        format!("unknown --controller {s:?}; allowed: mpc, mpc-kf, mpc-akf, nmpc, nmpc-rti")
+    })
+}
+
+pub fn load_safety(
+    path: Option<&PathBuf>,
+    auto_start: bool,
+    link_timeout_s: Option<f64>,
+) -> Result<SafetyConfig> {
+    let mut safety = match path {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("cannot read safety config {}", p.display()))?;
+            toml::from_str::<SafetyConfig>(&text)
+                .with_context(|| format!("{}: invalid safety config", p.display()))?
+        }
+        None => SafetyConfig::default(),
+    };
+    if auto_start {
+        safety.start = StartPolicy::Auto;
+    }
+    if let Some(t) = link_timeout_s {
+        safety.link_timeout_s = t;
+    }
+    Ok(safety)
+}
+
+/// The configuration of a candump log's run, from `benthic replay`'s options.
+pub fn replay_recipe(a: &ReplayArgs) -> Result<RunRecipe> {
+    recipe_of(
+        &a.scenario,
+        a.seed,
+        a.period_ms,
+        &a.start,
+        a.calibration.as_ref(),
+        !a.no_correction,
+        parse_controller(&a.controller)?,
+        load_safety(a.safety.as_ref(), a.auto_start, a.link_timeout_s)?,
+        a.time_scale,
+    )
+}

@@ -1,0 +1,134 @@
+//! The `candump -l` sink of `benthic run --candump FILE`: every frame received and sent, one
+//! line each, in the order the node saw them. Time stamps are wall time (Unix epoch), as
+//! candump writes them: the run's wall-clock start plus the clock time divided by the time
+//! scale, so `canplayer` replays the bus with its original wall timing. Flushed on the same 1 s
+//! wall timer as the MCAP sink.
+
+use super::{RecordError, RecordSummary, Recorder};
+use crate::io::candump::{LogFrame, LogLine};
+use crate::io::clock::Clock;
+use crate::io::frame::RawFrame;
+use crate::runtime::core::Tick;
+use crate::supervisor::Supervisor;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::time::Duration;
+
+pub struct CandumpRecorder {
+    path: PathBuf,
+    iface: String,
+    started_unix: Duration,
+    time_scale: f64,
+    out: Option<BufWriter<File>>,
+    wall: Box<dyn Clock>,
+    last_flush_wall: Duration,
+    summary: RecordSummary,
+    failure: Option<String>,
+}
+
+impl CandumpRecorder {
+    /// `started_unix`: wall time of the runtime clock's zero; `time_scale`: the clock's K.
+    pub fn create(
+        path: PathBuf,
+        iface: &str,
+        started_unix: Duration,
+        time_scale: f64,
+        wall: Box<dyn Clock>,
+    ) -> Result<Self, RecordError> {
+        let file = File::create(&path).map_err(|source| RecordError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        Ok(Self {
+            summary: RecordSummary {
+                files: vec![path.clone()],
+                ..RecordSummary::default()
+            },
+            path,
+            iface: iface.to_string(),
+            started_unix,
+            time_scale: if time_scale.is_finite() && time_scale > 0.0 {
+                time_scale
+            } else {
+                1.0
+            },
+            out: Some(BufWriter::with_capacity(1 << 16, file)),
+            last_flush_wall: wall.now(),
+            wall,
+            failure: None,
+        })
+    }
+
+    fn io_fail(&mut self, e: std::io::Error) {
+        self.summary.errors += 1;
+        if self.failure.is_none() {
+            tracing::error!(path = %self.path.display(), error = %e, "candump log stopped; the run goes on");
+            self.failure = Some(e.to_string());
+        }
+        self.out = None;
+    }
+
+    fn line(&mut self, f: &RawFrame, at: Duration) {
+        let Some(out) = self.out.as_mut() else { return };
+        let line = LogLine {
+            time: self.started_unix + at.div_f64(self.time_scale),
+            iface: self.iface.clone(),
+            frame: LogFrame::from_raw(f),
+            dir: None,
+        };
+        if let Err(e) = writeln!(out, "{line}") {
+            self.io_fail(e);
+            return;
+        }
+        self.summary.messages += 1;
+    }
+}
+
+impl Recorder for CandumpRecorder {
+    fn rx(&mut self, f: &RawFrame, at: Duration) {
+        self.summary.frames_rx += 1;
+        self.line(f, at);
+    }
+
+    fn tx(&mut self, f: &RawFrame, at: Duration) {
+        self.summary.frames_tx += 1;
+        self.line(f, at);
+    }
+
+    fn tick(&mut self, now: Duration, _: &Tick, _: &Supervisor) {
+        self.summary.ticks += 1;
+        self.poll(now);
+    }
+
+    fn poll(&mut self, _at: Duration) {
+        let now = self.wall.now();
+        if now.saturating_sub(self.last_flush_wall) < Duration::from_secs(1) {
+            return;
+        }
+        self.last_flush_wall = now;
+        if let Some(out) = self.out.as_mut() {
+            match out.flush() {
+                Ok(()) => self.summary.flushes += 1,
+                Err(e) => self.io_fail(e),
+            }
+        }
+    }
+
+    fn finish(&mut self) -> Result<RecordSummary, RecordError> {
+        if let Some(mut out) = self.out.take() {
+            out.flush().map_err(|source| RecordError::Io {
+                path: self.path.clone(),
+                source,
+            })?;
+            self.summary.bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len());
+        }
+        match &self.failure {
+            Some(f) => Err(RecordError::Io {
+                path: self.path.clone(),
+                source: std::io::Error::other(f.clone()),
+            }),
+            None => Ok(self.summary.clone()),
+        }
+    }
+}

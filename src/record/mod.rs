@@ -1,0 +1,136 @@
+//! Recording: an observer at the edge of the runtime loops. The loops (`benthic run`,
+//! `vehicle-sim`, the in-process loop of `benthic sim --record`) hand every frame received and
+//! sent, every control tick (with what the supervisor produced) and their housekeeping calls to a
+//! [`Recorder`]; [`NoRecorder`] when not recording. The sinks are MCAP files (`mcap_sink`,
+//! chunked, zstd, flushed on a timer, rotated, finished cleanly) and `candump -l` logs
+//! (`candump_sink`). The recording's contract (channels, schemas, replay) is docs/recording.md.
+
+pub mod candump_sink;
+pub mod channels;
+pub mod mcap_sink;
+pub mod recipe;
+mod tick_msgs;
+
+use crate::io::frame::RawFrame;
+use crate::model::Pose;
+use crate::runtime::core::Tick;
+use crate::supervisor::Supervisor;
+pub use channels::Level;
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Duration;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum RecordError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: MCAP: {message}")]
+    Mcap { path: PathBuf, message: String },
+    #[error("{what} = {value} is out of range; allowed {allowed}")]
+    Config {
+        what: &'static str,
+        value: String,
+        allowed: &'static str,
+    },
+}
+
+/// What a recorder wrote, printed at the end of a run.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RecordSummary {
+    pub files: Vec<PathBuf>,
+    pub messages: u64,
+    pub frames_rx: u64,
+    pub frames_tx: u64,
+    pub ticks: u64,
+    pub flushes: u64,
+    pub bytes: u64,
+    /// Write failures (the first one stops the recording; the run goes on).
+    pub errors: u64,
+}
+
+/// The recording hook of the runtime loops. Times are the runtime clock's (the log's own time).
+/// A recorder never fails the loop: a write error is logged, counted and ends the recording.
+pub trait Recorder {
+    /// A frame handed to the node's core, at the time it was given.
+    fn rx(&mut self, frame: &RawFrame, at: Duration);
+    /// A frame the node sent.
+    fn tx(&mut self, frame: &RawFrame, at: Duration);
+    /// One control tick at `now`, after `RuntimeCore::tick`.
+    fn tick(&mut self, now: Duration, tick: &Tick, sup: &Supervisor);
+    /// The truth model's pose (simulations only).
+    fn truth(&mut self, _at: Duration, _pose: &Pose) {}
+    /// An event for the log channel.
+    fn event(&mut self, _at: Duration, _level: Level, _message: &str) {}
+    /// Housekeeping (the flush timer); loops call it regularly.
+    fn poll(&mut self, _at: Duration) {}
+    /// Flushes and closes the files (idempotent).
+    fn finish(&mut self) -> Result<RecordSummary, RecordError>;
+}
+
+/// Not recording.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoRecorder;
+
+impl Recorder for NoRecorder {
+    fn rx(&mut self, _: &RawFrame, _: Duration) {}
+    fn tx(&mut self, _: &RawFrame, _: Duration) {}
+    fn tick(&mut self, _: Duration, _: &Tick, _: &Supervisor) {}
+    fn finish(&mut self) -> Result<RecordSummary, RecordError> {
+        Ok(RecordSummary::default())
+    }
+}
+
+/// Several recorders at once (`benthic run --record a.mcap --candump a.log`).
+#[derive(Default)]
+pub struct Tee(pub Vec<Box<dyn Recorder>>);
+
+impl Recorder for Tee {
+    fn rx(&mut self, f: &RawFrame, at: Duration) {
+        self.0.iter_mut().for_each(|r| r.rx(f, at));
+    }
+    fn tx(&mut self, f: &RawFrame, at: Duration) {
+        self.0.iter_mut().for_each(|r| r.tx(f, at));
+    }
+    fn tick(&mut self, now: Duration, t: &Tick, sup: &Supervisor) {
+        self.0.iter_mut().for_each(|r| r.tick(now, t, sup));
+    }
+    fn truth(&mut self, at: Duration, p: &Pose) {
+        self.0.iter_mut().for_each(|r| r.truth(at, p));
+    }
+    fn event(&mut self, at: Duration, level: Level, m: &str) {
+        self.0.iter_mut().for_each(|r| r.event(at, level, m));
+    }
+    fn poll(&mut self, at: Duration) {
+        self.0.iter_mut().for_each(|r| r.poll(at));
+    }
+    /// Finishes every recorder; the summaries are merged, the first error is returned.
+    fn finish(&mut self) -> Result<RecordSummary, RecordError> {
+        let mut total = RecordSummary::default();
+        let mut first_err = None;
+        for r in &mut self.0 {
+            match r.finish() {
+                Ok(s) => {
+                    total.files.extend(s.files);
+                    total.messages += s.messages;
+                    total.frames_rx = total.frames_rx.max(s.frames_rx);
+                    total.frames_tx = total.frames_tx.max(s.frames_tx);
+                    total.ticks = total.ticks.max(s.ticks);
+                    total.flushes += s.flushes;
+                    total.bytes += s.bytes;
+                    total.errors += s.errors;
+                }
+                Err(e) => {
+                    if first_err.is_none() {
+                        first_err = Some(e);
+                    }
+                }
+            }
+        }
+        first_err.map_or(Ok(total), Err)
+    }
+}
