@@ -147,12 +147,13 @@ fn parse_frame(s: &str, line: usize) -> Result<LogFrame, CandumpError> {
     }
     let raw = u32::from_str_radix(id_s, 16).map_err(|_| id_err())?;
     let extended = id_s.len() == 8;
+    // Bits above the error flag (RTR, EFF flags of `can_id`) are never printed by candump.
+    if raw > (ERR_FLAG | MAX_EXTENDED_ID) {
+        return Err(id_err());
+    }
     let (kind, id) = if extended && raw & ERR_FLAG != 0 {
         (FrameKind::Error, raw & MAX_EXTENDED_ID)
     } else if extended {
-        if raw > MAX_EXTENDED_ID {
-            return Err(id_err());
-        }
         (FrameKind::Data, raw)
     } else {
         if raw > 0x7FF {

@@ -72,7 +72,7 @@ fn malformed_lines_are_errors_that_name_the_line() {
         ("(abc.0) vcan0 123#00", "timestamp"),
         ("(1.0) vcan0 12#00", "CAN id"),
         ("(1.0) vcan0 800#00", "CAN id"),
-        ("(1.0) vcan0 3FFFFFFF#00", "CAN id"),
+        ("(1.0) vcan0 40000000#00", "CAN id"),
         ("(1.0) vcan0 123#0", "data"),
         ("(1.0) vcan0 123#GG", "data"),
         ("(1.0) vcan0 123#001122334455667788", "data"),

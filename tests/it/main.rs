@@ -2,4 +2,6 @@
 mod calibrate;
 mod cli;
 mod closed_loop;
+mod record;
+mod record_python;
 mod replan;
