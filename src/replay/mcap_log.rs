@@ -26,7 +26,7 @@ pub struct RawMessage<'a> {
     pub data: Cow<'a, [u8]>,
 }
 
-/// Everything readable in one file.
+/// Everything readable in one file (messages only when collected by [`scan`]).
 #[derive(Debug, Default)]
 pub struct Scan<'a> {
     pub schemas: BTreeMap<u16, (records::SchemaHeader, Vec<u8>)>,
@@ -43,51 +43,32 @@ fn bad(path: &Path, message: impl std::fmt::Display) -> ReplayError {
     }
 }
 
-fn on_record<'a>(scan: &mut Scan<'a>, rec: Record<'a>, path: &Path) -> Result<(), ReplayError> {
-    match rec {
-        Record::Schema { header, data } => {
-            scan.schemas.insert(header.id, (header, data.into_owned()));
-        }
-        Record::Channel(c) => {
-            scan.channels.insert(c.id, c);
-        }
-        Record::Metadata(m) => scan.metadata.push(m),
-        Record::Message { header, data } => scan.messages.push(RawMessage {
-            channel_id: header.channel_id,
-            sequence: header.sequence,
-            log_time: header.log_time,
-            publish_time: header.publish_time,
-            data,
-        }),
-        Record::Chunk { header, data } => {
-            let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| bad(path, e))?;
-            for r in reader {
-                let r = r.map_err(|e| bad(path, format!("damaged chunk: {e}")))?;
-                on_record(scan, r.into_owned(), path)?;
-            }
-        }
-        _ => {}
-    }
-    Ok(())
+fn u64_at(b: &[u8], at: usize) -> Option<u64> {
+    let s = b.get(at..at + 8)?;
+    let mut a = [0u8; 8];
+    a.copy_from_slice(s);
+    Some(u64::from_le_bytes(a))
 }
 
-/// Walks `buf` (one MCAP file) to its last complete record.
-pub fn scan<'a>(buf: &'a [u8], path: &Path) -> Result<Scan<'a>, ReplayError> {
-    if !buf.starts_with(mcap::MAGIC) {
-        return Err(bad(path, "no MCAP magic"));
-    }
-    let mut s = Scan::default();
-    let mut off = mcap::MAGIC.len();
-    let mut footer = false;
-    let mut last_log = 0u64;
-    while off < buf.len() {
-        if buf.len() - off < 9 {
-            break;
-        }
-        let opcode = buf[off];
-        let mut len8 = [0u8; 8];
-        len8.copy_from_slice(&buf[off + 1..off + 9]);
-        let len = u64::from_le_bytes(len8);
+/// A message record's body, parsed by hand (the hot path: ~300 000 messages per hour).
+fn message_body(body: &[u8]) -> Option<RawMessage<'_>> {
+    let channel_id = u16::from_le_bytes([*body.first()?, *body.get(1)?]);
+    let sequence = u32::from_le_bytes(body.get(2..6)?.try_into().ok()?);
+    Some(RawMessage {
+        channel_id,
+        sequence,
+        log_time: u64_at(body, 6)?,
+        publish_time: u64_at(body, 14)?,
+        data: Cow::Borrowed(body.get(22..)?),
+    })
+}
+
+/// Splits `buf` into (opcode, body) records; returns them and where the last complete one ends.
+fn records_in(buf: &[u8]) -> (Vec<(u8, &[u8])>, usize) {
+    let mut out = Vec::new();
+    let mut off = 0usize;
+    while buf.len() - off >= 9 {
+        let Some(len) = u64_at(buf, off + 1) else { break };
         let body_start = off + 9;
         let Some(end) = usize::try_from(len)
             .ok()
@@ -96,39 +77,125 @@ pub fn scan<'a>(buf: &'a [u8], path: &Path) -> Result<Scan<'a>, ReplayError> {
         else {
             break;
         };
-        let body = &buf[body_start..end];
-        if opcode == op::FOOTER {
-            footer = true;
-            off = end;
-            break;
-        }
-        if matches!(
-            opcode,
-            op::SCHEMA | op::CHANNEL | op::MESSAGE | op::CHUNK | op::METADATA
-        ) {
-            let rec = mcap::read::parse_record(opcode, body).map_err(|e| {
-                bad(
-                    path,
-                    format!("record at byte {off} (opcode {opcode:#04x}): {e}"),
-                )
-            })?;
-            let before = s.messages.len();
-            on_record(&mut s, rec, path)?;
-            if let Some(m) = s.messages[before..].iter().map(|m| m.log_time).max() {
-                last_log = last_log.max(m);
-            }
-        }
+        out.push((buf[off], &buf[body_start..end]));
         off = end;
     }
-    let truncated = (buf.len() - off) as u64;
-    let complete = footer && buf[off..].starts_with(mcap::MAGIC);
+    (out, off)
+}
+
+type OnMessage<'f> = dyn FnMut(&Scan<'_>, RawMessage<'_>) -> Result<(), ReplayError> + 'f;
+
+fn parse<'b>(op: u8, b: &'b [u8], path: &Path) -> Result<Record<'b>, ReplayError> {
+    mcap::read::parse_record(op, b).map_err(|e| bad(path, format!("record {op:#04x}: {e}")))
+}
+
+fn on_record(
+    scan: &mut Scan<'_>,
+    opcode: u8,
+    body: &[u8],
+    path: &Path,
+    on_msg: &mut OnMessage<'_>,
+) -> Result<Option<u64>, ReplayError> {
+    match opcode {
+        op::MESSAGE => {
+            let m = message_body(body).ok_or_else(|| bad(path, "short message record"))?;
+            let t = m.log_time;
+            on_msg(scan, m)?;
+            return Ok(Some(t));
+        }
+        op::SCHEMA => {
+            if let Record::Schema { header, data } = parse(opcode, body, path)? {
+                scan.schemas.insert(header.id, (header, data.into_owned()));
+            }
+        }
+        op::CHANNEL => {
+            if let Record::Channel(c) = parse(opcode, body, path)? {
+                scan.channels.insert(c.id, c);
+            }
+        }
+        op::METADATA => {
+            if let Record::Metadata(m) = parse(opcode, body, path)? {
+                scan.metadata.push(m);
+            }
+        }
+        op::CHUNK => {
+            let Record::Chunk { header, data } = parse(opcode, body, path)? else {
+                return Ok(None);
+            };
+            let inner: Cow<'_, [u8]> = match header.compression.as_str() {
+                "" => data,
+                "zstd" => Cow::Owned(
+                    zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                        .map_err(|e| bad(path, format!("damaged zstd chunk: {e}")))?,
+                ),
+                other => return Err(bad(path, format!("chunk compression {other:?} not supported"))),
+            };
+            let (recs, end) = records_in(&inner);
+            if end != inner.len() {
+                return Err(bad(path, "damaged chunk: a record runs past its end"));
+            }
+            let mut last = None;
+            for (op, b) in recs {
+                if let Some(t) = on_record(scan, op, b, path, on_msg)? {
+                    last = Some(last.map_or(t, |l: u64| l.max(t)));
+                }
+            }
+            return Ok(last);
+        }
+        _ => {}
+    }
+    Ok(None)
+}
+
+/// Walks `buf` (one MCAP file) to its last complete top-level record, handing every message
+/// to `on_msg` in file order (chunks decompressed).
+pub fn scan_with<'a>(
+    buf: &[u8],
+    path: &Path,
+    on_msg: &mut OnMessage<'_>,
+) -> Result<Scan<'a>, ReplayError> {
+    let body = buf
+        .strip_prefix(mcap::MAGIC)
+        .ok_or_else(|| bad(path, "no MCAP magic"))?;
+    let mut s = Scan::default();
+    let (recs, end) = records_in(body);
+    let mut footer_at = None;
+    let mut last_log = 0u64;
+    for (i, (opcode, b)) in recs.iter().enumerate() {
+        if *opcode == op::FOOTER {
+            footer_at = Some(i);
+            break;
+        }
+        if let Some(t) = on_record(&mut s, *opcode, b, path, on_msg)? {
+            last_log = last_log.max(t);
+        }
+    }
+    let complete = footer_at.is_some() && body[end..].starts_with(mcap::MAGIC);
     if !complete {
         s.loss = Some(Loss {
             unfinished: true,
-            truncated_bytes: if footer { 0 } else { truncated },
+            truncated_bytes: if footer_at.is_some() {
+                0
+            } else {
+                (body.len() - end) as u64
+            },
             last_message_s: Duration::from_nanos(last_log).as_secs_f64(),
         });
     }
+    Ok(s)
+}
+
+/// [`scan_with`] collecting every message.
+pub fn scan<'a>(buf: &[u8], path: &Path) -> Result<Scan<'a>, ReplayError> {
+    let mut msgs: Vec<RawMessage<'a>> = Vec::new();
+    let mut s = scan_with(buf, path, &mut |_, m| {
+        msgs.push(RawMessage {
+            data: Cow::Owned(m.data.into_owned()),
+            ..m
+        });
+        Ok(())
+    })?;
+    s.messages = msgs;
     Ok(s)
 }
 
@@ -178,7 +245,46 @@ pub fn read(paths: &[PathBuf]) -> Result<Log, ReplayError> {
     };
     for path in paths {
         let buf = super::read_bytes(path)?;
-        let s = scan(&buf, path)?;
+        let mut ids: Option<[Option<u16>; 3]> = None;
+        let (events, outputs, messages) = (&mut log.events, &mut log.outputs, &mut log.messages);
+        let s = scan_with(&buf, path, &mut |scan, m| {
+            *messages += 1;
+            // Channels come before their messages; look the three up once they are known.
+            let [rx, tick, tx] = *ids.get_or_insert_with(|| {
+                let id = |topic: &str| {
+                    scan.channels
+                        .values()
+                        .find(|c| c.topic == topic)
+                        .map(|c| c.id)
+                };
+                [
+                    id(channels::CAN_RX.topic),
+                    id(channels::TICKS.topic),
+                    id(channels::CAN_TX.topic),
+                ]
+            });
+            let at = Duration::from_nanos(m.log_time);
+            let id = Some(m.channel_id);
+            if id == rx {
+                if let Some(frame) = frame_of(&m.data) {
+                    events.push(Event::Rx { frame, at });
+                }
+            } else if id == tick {
+                events.push(Event::Tick { now: at });
+                outputs.push(TickOutputs::default());
+            } else if id == tx
+                && let (Some(f), Some(last)) = (frame_of(&m.data), outputs.last_mut())
+            {
+                match f.id {
+                    0x020 => last.setpoint = Some(f),
+                    0x200 => last.status = Some(f),
+                    _ => {}
+                }
+            } else if !scan.channels.contains_key(&m.channel_id) {
+                return Err(bad(path, format!("message on unknown channel {}", m.channel_id)));
+            }
+            Ok(())
+        })?;
         if log.recipe.is_none()
             && let Some(m) = s.metadata.iter().find(|m| m.name == RECIPE_METADATA)
         {
@@ -187,43 +293,6 @@ pub fn read(paths: &[PathBuf]) -> Result<Log, ReplayError> {
                 let recipe = RunRecipe::from_json(r)?;
                 log.time_scale = recipe.time_scale;
                 log.recipe = Some(recipe);
-            }
-        }
-        let topic_of = |id: u16| s.channels.get(&id).map(|c| c.topic.as_str());
-        let (mut rx, mut tx, mut tick) = (None, None, None);
-        for (id, c) in &s.channels {
-            match c.topic.as_str() {
-                t if t == channels::CAN_RX.topic => rx = Some(*id),
-                t if t == channels::CAN_TX.topic => tx = Some(*id),
-                t if t == channels::TICKS.topic => tick = Some(*id),
-                _ => {}
-            }
-        }
-        for m in &s.messages {
-            log.messages += 1;
-            let at = Duration::from_nanos(m.log_time);
-            let id = Some(m.channel_id);
-            if id == rx {
-                if let Some(frame) = frame_of(&m.data) {
-                    log.events.push(Event::Rx { frame, at });
-                }
-            } else if id == tick {
-                log.events.push(Event::Tick { now: at });
-                log.outputs.push(TickOutputs::default());
-            } else if id == tx {
-                let (Some(f), Some(last)) = (frame_of(&m.data), log.outputs.last_mut()) else {
-                    continue;
-                };
-                match f.id {
-                    0x020 => last.setpoint = Some(f),
-                    0x200 => last.status = Some(f),
-                    _ => {}
-                }
-            } else if topic_of(m.channel_id).is_none() {
-                return Err(bad(
-                    path,
-                    format!("message on unknown channel {}", m.channel_id),
-                ));
             }
         }
         if let Some(l) = s.loss {
