@@ -103,8 +103,12 @@ fn bench(c: &mut Criterion) {
     let dir = tempfile::tempdir().expect("dir");
     let path = record(dir.path());
     let t = Instant::now();
-    let log = mcap_log::read(&[path.clone()]).expect("read");
-    eprintln!("read alone: {:.3} s ({} events)", t.elapsed().as_secs_f64(), log.events.len());
+    let log = mcap_log::read(std::slice::from_ref(&path)).expect("read");
+    eprintln!(
+        "read alone: {:.3} s ({} events)",
+        t.elapsed().as_secs_f64(),
+        log.events.len()
+    );
     drop(log);
     let t = Instant::now();
     let (log_s, ticks) = replay_once(&path);

@@ -188,8 +188,7 @@ fn parse_frame(s: &str, line: usize) -> Result<LogFrame, CandumpError> {
     }
     let mut len = 0usize;
     let mut digits = rest.bytes().filter(|&b| b != b'.');
-    loop {
-        let Some(hi) = digits.next() else { break };
+    while let Some(hi) = digits.next() {
         let lo = digits.next().ok_or_else(data_err)?;
         let (Some(h), Some(l)) = (hex_val(hi), hex_val(lo)) else {
             return Err(data_err());

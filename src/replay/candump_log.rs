@@ -2,7 +2,8 @@
 //! configuration comes from the command line, and each `MotorSetpoint` (0x020) line marks a tick
 //! at its time stamp (the following `SupervisorStatus`, 0x200, is that tick's status). Every
 //! other classic 11-bit data frame is an input; remote, error and 29-bit frames are skipped and
-//! counted. Clock time = (stamp − first stamp) × time scale.
+//! counted. The supervisor did not exist before its first tick, so input lines before the first
+//! setpoint line are not fed, and clock time = (stamp − first setpoint's stamp) × time scale.
 
 use super::{Event, Format, Log, ReplayError, TickOutputs};
 use crate::io::candump::{LogLine, parse_line};
@@ -32,6 +33,7 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
         losses: Vec::new(),
     };
     let mut skipped = 0u64;
+    let mut before_first_tick = 0u64;
     let mut first: Option<Duration> = None;
     for path in paths {
         let text =
@@ -51,12 +53,16 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
                 }
             };
             log.messages += 1;
-            let t0 = *first.get_or_insert(line.time);
-            let at = line.time.saturating_sub(t0).mul_f64(k);
             let Some(frame) = line.frame.to_raw() else {
                 skipped += 1;
                 continue;
             };
+            if first.is_none() && frame.id != SETPOINT_ID {
+                before_first_tick += 1;
+                continue;
+            }
+            let t0 = *first.get_or_insert(line.time);
+            let at = line.time.saturating_sub(t0).mul_f64(k);
             match frame.id {
                 SETPOINT_ID => {
                     log.events.push(Event::Tick { now: at });
@@ -73,6 +79,12 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
                 _ => log.events.push(Event::Rx { frame, at }),
             }
         }
+    }
+    if before_first_tick > 0 {
+        tracing::info!(
+            before_first_tick,
+            "candump: inputs before the first tick not fed"
+        );
     }
     Ok((log, skipped))
 }

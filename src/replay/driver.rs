@@ -261,7 +261,7 @@ pub fn replay(
                     }
                 }
                 tick += 1;
-                if tick % 256 == 0 {
+                if tick.is_multiple_of(256) {
                     progress(tick as u64);
                 }
             }

@@ -68,7 +68,9 @@ fn records_in(buf: &[u8]) -> (Vec<(u8, &[u8])>, usize) {
     let mut out = Vec::new();
     let mut off = 0usize;
     while buf.len() - off >= 9 {
-        let Some(len) = u64_at(buf, off + 1) else { break };
+        let Some(len) = u64_at(buf, off + 1) else {
+            break;
+        };
         let body_start = off + 9;
         let Some(end) = usize::try_from(len)
             .ok()
@@ -128,7 +130,12 @@ fn on_record(
                     zstd::bulk::decompress(&data, header.uncompressed_size as usize)
                         .map_err(|e| bad(path, format!("damaged zstd chunk: {e}")))?,
                 ),
-                other => return Err(bad(path, format!("chunk compression {other:?} not supported"))),
+                other => {
+                    return Err(bad(
+                        path,
+                        format!("chunk compression {other:?} not supported"),
+                    ));
+                }
             };
             let (recs, end) = records_in(&inner);
             if end != inner.len() {
@@ -220,7 +227,7 @@ pub fn frame_of(data: &[u8]) -> Option<RawFrame> {
         return None;
     }
     let hex = j.data.as_bytes();
-    if hex.len() % 2 != 0 || hex.len() > 16 {
+    if !hex.len().is_multiple_of(2) || hex.len() > 16 {
         return None;
     }
     let mut bytes = [0u8; 8];
@@ -281,7 +288,10 @@ pub fn read(paths: &[PathBuf]) -> Result<Log, ReplayError> {
                     _ => {}
                 }
             } else if !scan.channels.contains_key(&m.channel_id) {
-                return Err(bad(path, format!("message on unknown channel {}", m.channel_id)));
+                return Err(bad(
+                    path,
+                    format!("message on unknown channel {}", m.channel_id),
+                ));
             }
             Ok(())
         })?;

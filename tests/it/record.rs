@@ -30,12 +30,8 @@ pub fn run_ok(cmd: &mut Command) -> Value {
         "{cmd:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "not JSON ({e}): {}",
-            String::from_utf8_lossy(&out.stdout)
-        )
-    })
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&out.stdout)))
 }
 
 /// `benthic sim --record` of Case 1 (MPC+KF, correction), seed `seed`.
@@ -68,7 +64,9 @@ fn content(path: &Path) -> BTreeMap<String, Vec<(u64, String)>> {
             d.replace_range(8..12, "____");
             v["data"] = Value::String(d);
         }
-        out.entry(topic).or_default().push((m.log_time, v.to_string()));
+        out.entry(topic)
+            .or_default()
+            .push((m.log_time, v.to_string()));
     }
     out
 }
@@ -79,7 +77,10 @@ fn sim_record_then_replay_check_is_bit_exact() {
     let (p, sim) = record_case1(dir.path(), "a.mcap", 42, &[]);
     assert_eq!(sim["final_mode"], "done");
     assert_eq!(sim["cycles_compared"], 100);
-    assert!(sim["tracking"]["max_m"].as_f64().expect("max") < 0.5, "{sim}");
+    assert!(
+        sim["tracking"]["max_m"].as_f64().expect("max") < 0.5,
+        "{sim}"
+    );
     assert_eq!(sim["record"]["errors"], 0);
     let v = run_ok(benthic().arg("replay").arg(&p).args(["--check", "--json"]));
     let c = &v["check"];
@@ -99,10 +100,7 @@ fn recording_the_same_seeded_run_twice_gives_identical_content() {
     let (a, _) = record_case1(dir.path(), "a.mcap", 9, &[]);
     let (b, _) = record_case1(dir.path(), "b.mcap", 9, &[]);
     let (ca, cb) = (content(&a), content(&b));
-    assert_eq!(
-        ca.keys().collect::<Vec<_>>(),
-        cb.keys().collect::<Vec<_>>()
-    );
+    assert_eq!(ca.keys().collect::<Vec<_>>(), cb.keys().collect::<Vec<_>>());
     for (topic, msgs) in &ca {
         assert_eq!(msgs.len(), cb[topic].len(), "{topic}");
         for (i, (x, y)) in msgs.iter().zip(&cb[topic]).enumerate() {
@@ -123,7 +121,9 @@ fn a_recording_has_the_documented_channels_schemas_and_counts() {
     let ticks = sim["ticks"].as_u64().expect("ticks") as usize;
     let mut count: BTreeMap<&str, usize> = BTreeMap::new();
     for m in &s.messages {
-        *count.entry(s.channels[&m.channel_id].topic.as_str()).or_default() += 1;
+        *count
+            .entry(s.channels[&m.channel_id].topic.as_str())
+            .or_default() += 1;
     }
     for spec in channels::ALL {
         let c = s
@@ -177,7 +177,10 @@ fn check_reports_the_first_difference_with_its_time_and_both_values() {
     let recipe = log.recipe.clone().expect("recipe");
     // A recorded setpoint 0.002 rad/s off, re-encoded with a valid counter and CRC.
     let codec = benthic::io::dbc::Codec::embedded().expect("codec");
-    let sp = log.outputs[40].setpoint.as_mut().expect("recorded setpoint");
+    let sp = log.outputs[40]
+        .setpoint
+        .as_mut()
+        .expect("recorded setpoint");
     let Ok(Decoded::Setpoint(mut m)) = codec.decode(sp, Duration::from_secs(100)) else {
         panic!("not a setpoint");
     };
@@ -195,7 +198,10 @@ fn check_reports_the_first_difference_with_its_time_and_both_values() {
     assert_eq!(d.tick, 40);
     assert_eq!(d.frame, "MotorSetpoint");
     assert_ne!(d.recorded, d.replayed);
-    assert!(d.recorded_value.contains("left") && d.replayed_value.contains("left"), "{d:?}");
+    assert!(
+        d.recorded_value.contains("left") && d.replayed_value.contains("left"),
+        "{d:?}"
+    );
     assert_ne!(d.recorded_value, d.replayed_value);
     assert!(d.time_s > 30.0 && d.time_s < 50.0, "{d:?}");
     // The CLI exits non-zero with that report.
@@ -230,7 +236,11 @@ fn a_candump_log_replays_with_ticks_from_its_setpoint_lines() {
     lp.run(&mut rec);
     let sum = rec.finish().expect("finish");
     let text = std::fs::read_to_string(&path).expect("read");
-    assert!(text.starts_with("(1700000000.000000) vcan0 "), "{}", &text[..60]);
+    assert!(
+        text.starts_with("(1700000000.000000) vcan0 "),
+        "{}",
+        &text[..60]
+    );
     assert_eq!(text.lines().count() as u64, sum.messages);
     let (log, skipped) = candump_log::read(std::slice::from_ref(&path), 1.0).expect("parse");
     assert_eq!(skipped, 0);
@@ -263,7 +273,11 @@ fn sigterm_finishes_the_recording_cleanly() {
         .expect("kill");
     assert!(st.success());
     let out = child.wait_with_output().expect("wait");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(v["interrupted"], true, "{v}");
     let buf = std::fs::read(&p).expect("read");

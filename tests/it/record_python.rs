@@ -50,7 +50,8 @@ fn rust_counts(file: &Path) -> BTreeMap<String, u64> {
     let s = mcap_log::scan(&buf, file).expect("scan");
     let mut c = BTreeMap::new();
     for m in &s.messages {
-        *c.entry(s.channels[&m.channel_id].topic.clone()).or_default() += 1;
+        *c.entry(s.channels[&m.channel_id].topic.clone())
+            .or_default() += 1;
     }
     c
 }
@@ -66,7 +67,12 @@ fn assert_python_sees(py: &str, file: &Path) -> Value {
         assert_eq!(c["schema"], spec.schema, "{}", spec.topic);
         assert_eq!(c["schema_encoding"], "jsonschema");
         assert_eq!(c["message_encoding"], "json");
-        assert_eq!(c["count"].as_u64(), counts.get(spec.topic).copied(), "{}", spec.topic);
+        assert_eq!(
+            c["count"].as_u64(),
+            counts.get(spec.topic).copied(),
+            "{}",
+            spec.topic
+        );
     }
     assert_eq!(chans.len(), channels::ALL.len());
     assert_eq!(v["metadata"][0]["name"], "benthic.recipe");
@@ -81,7 +87,10 @@ fn python_mcap_reader_sees_the_channels_schemas_and_counts() {
     let Some(py) = python() else { return };
     let v = assert_python_sees(&py, &p);
     let ticks = sim["ticks"].as_u64().expect("ticks");
-    assert_eq!(v["channels"]["/supervisor/tick"]["count"].as_u64(), Some(ticks));
+    assert_eq!(
+        v["channels"]["/supervisor/tick"]["count"].as_u64(),
+        Some(ticks)
+    );
     assert_eq!(v["channels"]["/can/tx"]["count"].as_u64(), Some(2 * ticks));
     assert_eq!(v["first_ns"], 0);
     assert_eq!(v["last_ns"].as_u64(), Some((ticks - 1) * 1_000_000_000));
@@ -138,14 +147,21 @@ fn sigkill_loses_at_most_about_a_second_and_the_file_recovers() {
         .args(["--check", "--json"])
         .output()
         .expect("replay");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("was not finished"), "{err}");
     let v: Value = serde_json::from_slice(&out.stdout).expect("json");
     assert_eq!(v["check"]["passed"], true, "{v}");
     assert_eq!(v["losses"].as_array().map(Vec::len), Some(1));
     let ticks = v["ticks"].as_f64().expect("ticks");
-    assert!((ticks - loss.last_message_s.floor() - 1.0).abs() <= 1.0, "{ticks}");
+    assert!(
+        (ticks - loss.last_message_s.floor() - 1.0).abs() <= 1.0,
+        "{ticks}"
+    );
 
     // --recover writes a finished copy; benthic and the Python reader both read it.
     let fixed = dir.path().join("k-recovered.mcap");
@@ -162,7 +178,12 @@ fn sigkill_loses_at_most_about_a_second_and_the_file_recovers() {
     let f = mcap_log::scan(&fixed_buf, &fixed).expect("scan");
     assert!(f.loss.is_none(), "recovered file is finished");
     assert_eq!(f.messages.len(), s.messages.len());
-    let again = run_ok(benthic().arg("replay").arg(&fixed).args(["--check", "--json"]));
+    let again = run_ok(
+        benthic()
+            .arg("replay")
+            .arg(&fixed)
+            .args(["--check", "--json"]),
+    );
     assert_eq!(again["check"]["passed"], true);
     assert_eq!(again["ticks"], v["ticks"]);
     let Some(py) = python() else { return };

@@ -78,9 +78,15 @@ pub struct Proc {
 
 impl Proc {
     pub fn spawn(what: &'static str, args: &[String]) -> Self {
+        Self::spawn_logging(what, args, "warn")
+    }
+
+    /// As [`Self::spawn`] with `RUST_LOG=rust_log`: long runs whose warnings could fill the
+    /// stderr pipe (read only at the end) use "error".
+    pub fn spawn_logging(what: &'static str, args: &[String], rust_log: &str) -> Self {
         let child = Command::new(BIN)
             .args(args)
-            .env("RUST_LOG", "warn")
+            .env("RUST_LOG", rust_log)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()

@@ -14,6 +14,7 @@
 
 mod codec;
 mod harness;
+mod replay;
 
 use benthic::io::dbc::MessageKind;
 use benthic::io::frame::{Decoded, RawFrame, StatusMode};

@@ -1,0 +1,354 @@
+//! Recording and replay on kernel vcan: a `benthic run` recording replays bit-exact; a candump
+//! log of a closed loop played with can-utils' `canplayer` while a second `benthic run` listens
+//! gives the same setpoints (tolerance below); a real `candump -l` capture is read by
+//! `benthic replay`; `replay --onto` plays a recording's inputs with their original timing.
+
+use crate::harness::*;
+use benthic::io::candump::parse_log;
+use benthic::io::frame::RawFrame;
+use benthic::replay::mcap_log;
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+fn replay_json(list: &[&str]) -> Value {
+    let out = Command::new(BIN).args(list).output().expect("replay runs");
+    assert!(
+        out.status.success(),
+        "benthic {list:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON")
+}
+
+/// Enabled setpoints (left, right) of a candump log's MotorSetpoint lines, in order.
+fn enabled_setpoints(log: &Path) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(log).expect("log");
+    parse_log(&text)
+        .expect("candump log")
+        .iter()
+        .filter_map(|l| l.frame.to_raw())
+        .filter_map(|f: RawFrame| setpoint_of(&f))
+        .filter(|s| s.enable)
+        .map(|s| (s.left_rad_s, s.right_rad_s))
+        .collect()
+}
+
+/// The JSON summary of a replay whose `--check` may fail (it is printed before the exit code).
+fn replay_json_any(list: &[&str]) -> Value {
+    let out = Command::new(BIN).args(list).output().expect("replay runs");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "benthic {list:?}: no JSON ({e}): {}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
+fn dir() -> tempfile::TempDir {
+    tempfile::tempdir().expect("temp dir")
+}
+
+/// A closed loop on `iface`: `mission` are the options both processes get (scenario, time
+/// scale, duration), the supervisor records with `rec`. Logging at "error": the estimator's
+/// late-odometry warnings would otherwise fill the stderr pipes, which are read at the end.
+fn closed_loop(iface: &str, mission: &[&str], rec: &[&str]) -> (Value, Value) {
+    let safety = relaxed_safety();
+    let mut v = args(&["vehicle-sim", "--iface", iface, "--exit-on-done"]);
+    v.extend(args(mission));
+    let vehicle = Proc::spawn_logging("vehicle-sim", &v, "error");
+    std::thread::sleep(Duration::from_millis(200));
+    let mut r = args(&[
+        "run",
+        "--iface",
+        iface,
+        "--auto-start",
+        "--exit-on-done",
+        "--safety",
+        &safety,
+    ]);
+    r.extend(args(mission));
+    r.extend(args(rec));
+    let run = Proc::spawn_logging("run", &r, "error");
+    let rs = run.json(Duration::from_secs(120));
+    let vs = vehicle.json(Duration::from_secs(30));
+    (rs, vs)
+}
+
+/// Case 1 (1 Hz, 100 cycles) at ×5, to the end (as the closed-loop test). The 10 Hz variant
+/// at ×5 exceeds Clarabel's time limit in the guest (0.5 × 100 ms / 5 = 10 ms of wall time).
+fn recorded_loop(iface: &str, rec: &[&str]) -> (Value, Value) {
+    let (rs, vs) = closed_loop(
+        iface,
+        &["--time-scale", "5", "--max-duration-s", "300"],
+        rec,
+    );
+    assert_eq!(rs["final_mode"], "done", "{rs}");
+    (rs, vs)
+}
+
+#[test]
+fn a_run_recording_over_vcan_replays_bit_exact() {
+    let _v = Vcan::new("bvcan8");
+    let d = dir();
+    let mcap = d.path().join("run.mcap");
+    let log = d.path().join("run.log");
+    let (rs, _) = recorded_loop(
+        "bvcan8",
+        &[
+            "--record",
+            &mcap.display().to_string(),
+            "--candump",
+            &log.display().to_string(),
+        ],
+    );
+    let ticks = rs["ticks"].as_u64().expect("ticks");
+    assert_eq!(rs["record"]["ticks"].as_u64(), Some(ticks));
+    assert_eq!(rs["record"]["errors"], 0);
+    let v = replay_json(&["replay", &mcap.display().to_string(), "--check", "--json"]);
+    eprintln!(
+        "run over vcan: {ticks} ticks recorded; replay {:.1} s of log in {:.3} s; check {}",
+        v["duration_s"], v["wall_s"], v["check"]
+    );
+    assert_eq!(v["check"]["passed"], true, "{v}");
+    assert_eq!(v["check"]["mode"], "bit_exact");
+    assert_eq!(v["check"]["setpoints_identical"].as_u64(), Some(ticks));
+    assert_eq!(v["final_mode"], "done");
+    // The candump log written beside it has every frame the supervisor saw and sent.
+    let lines = parse_log(&std::fs::read_to_string(&log).expect("log")).expect("parses");
+    let setpoints = lines.iter().filter(|l| l.frame.id == 0x020).count() as u64;
+    assert_eq!(setpoints, ticks);
+    assert_eq!(
+        lines.len() as u64,
+        v["rx_frames"].as_u64().expect("rx") + 2 * ticks
+    );
+}
+
+/// Setpoints of a candump log replayed by canplayer onto a second interface, with a second
+/// `benthic run` listening there (10 Hz Case 1 at ×2, the first 30 s). "Match": after aligning
+/// the first enabled setpoint of each run, the k-th enabled setpoints of the two runs differ by
+/// at most `TOL_RAD_S` (max over both tracks and all k but the listener's last 5, when its
+/// inputs have ended) and by at most `MEAN_TOL_RAD_S` on average. Not zero: the listener's tick
+/// phase against the replayed frames is arbitrary (up to a period, 100 ms = 0.1 m at 1 m/s of
+/// reference offset, since its route clock starts at its own first tick), so a frame can fall
+/// into a different tick than originally; canplayer's and the guest's scheduling jitter adds
+/// to it. Measured in the guest: max 0.59 rad/s, mean 0.18 rad/s (setpoints ≈ 3.3 rad/s).
+/// Bit-exact reproduction is `benthic replay`'s job (the recorded tick times are replayed).
+const TOL_RAD_S: f64 = 0.8;
+const MEAN_TOL_RAD_S: f64 = 0.3;
+
+/// The 10 Hz Case 1 at ×2 (Clarabel's wall budget 25 ms) for its first 30 s: 300 ticks.
+const TEN_HZ_30S: &[&str] = &[
+    "--scenario",
+    CASE1_10HZ,
+    "--time-scale",
+    "2",
+    "--max-duration-s",
+    "30",
+];
+
+#[test]
+fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
+    let _a = Vcan::new("bvcan9");
+    let d = dir();
+    let orig = d.path().join("orig.log");
+    closed_loop(
+        "bvcan9",
+        TEN_HZ_30S,
+        &["--candump", &orig.display().to_string()],
+    );
+    // The vehicle's side only: the inputs the supervisor received.
+    let text = std::fs::read_to_string(&orig).expect("log");
+    let inputs: String = text
+        .lines()
+        .filter(|l| !l.contains(" 020#") && !l.contains(" 200#"))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let input_log = d.path().join("inputs.log");
+    std::fs::write(&input_log, inputs).expect("write");
+
+    let _b = Vcan::new("bvcan10");
+    let listen = d.path().join("listen.log");
+    let safety = relaxed_safety();
+    let mut l = args(&[
+        "run",
+        "--iface",
+        "bvcan10",
+        "--auto-start",
+        "--safety",
+        &safety,
+        "--candump",
+        &listen.display().to_string(),
+    ]);
+    l.extend(args(&[
+        "--scenario",
+        CASE1_10HZ,
+        "--time-scale",
+        "2",
+        "--max-duration-s",
+        "31",
+    ]));
+    let listener = Proc::spawn_logging("run (listener)", &l, "error");
+    std::thread::sleep(Duration::from_millis(300));
+    // canplayer's mapping is <interface to send on>=<interface in the log>.
+    let st = Command::new("canplayer")
+        .args(["-I", &input_log.display().to_string(), "bvcan10=bvcan9"])
+        .stdout(Stdio::null())
+        .status()
+        .expect("canplayer (Debian can-utils) must be installed");
+    assert!(st.success(), "canplayer failed");
+    let ls = listener.json(Duration::from_secs(60));
+    let a = enabled_setpoints(&orig);
+    let b = enabled_setpoints(&listen);
+    // The listener runs on for a moment after the inputs end (and stops): not compared.
+    let n = a.len().min(b.len()).saturating_sub(5);
+    let diffs: Vec<f64> = a
+        .iter()
+        .zip(&b)
+        .take(n)
+        .map(|(x, y)| (x.0 - y.0).abs().max((x.1 - y.1).abs()))
+        .collect();
+    let max = diffs.iter().copied().fold(0.0, f64::max);
+    let mean = diffs.iter().sum::<f64>() / n.max(1) as f64;
+    let exact = diffs.iter().filter(|d| **d == 0.0).count();
+    eprintln!(
+        "canplayer replay: {} vs {} enabled ticks, |Δsetpoint| max {max:.4} mean {mean:.4} rad/s, {exact} identical; listener {}",
+        a.len(),
+        b.len(),
+        ls["final_mode"]
+    );
+    assert!(n > 250, "both runs tracked: {} vs {}", a.len(), b.len());
+    assert!(
+        max <= TOL_RAD_S,
+        "max |Δsetpoint| {max} rad/s > {TOL_RAD_S}"
+    );
+    assert!(
+        mean <= MEAN_TOL_RAD_S,
+        "mean |Δsetpoint| {mean} rad/s > {MEAN_TOL_RAD_S}"
+    );
+}
+
+#[test]
+fn a_candump_l_capture_of_a_closed_loop_is_read_by_benthic_replay() {
+    let _v = Vcan::new("bvcan11");
+    let d = dir();
+    let mut dump = Command::new("candump")
+        .args(["-l", "bvcan11"])
+        .current_dir(d.path())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("candump (Debian can-utils) must be installed");
+    std::thread::sleep(Duration::from_millis(200));
+    let (rs, _) = recorded_loop("bvcan11", &[]);
+    std::thread::sleep(Duration::from_millis(200));
+    let _ = Command::new("kill")
+        .args(["-INT", &dump.id().to_string()])
+        .status();
+    let _ = dump.wait();
+    let log = std::fs::read_dir(d.path())
+        .expect("dir")
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.extension().is_some_and(|x| x == "log"))
+        .expect("candump -l wrote candump-*.log");
+    let safety = relaxed_safety();
+    let v = replay_json_any(&[
+        "replay",
+        &log.display().to_string(),
+        "--time-scale",
+        "5",
+        "--auto-start",
+        "--safety",
+        &safety,
+        "--check",
+        "--tolerance-rad-s",
+        "0.25",
+        "--json",
+    ]);
+    let c = &v["check"];
+    eprintln!(
+        "candump -l capture: {} ticks, {} input frames; setpoints within 0.25 rad/s {} of {}, max diff {}",
+        v["ticks"],
+        v["rx_frames"],
+        c["setpoints_within_tolerance"],
+        c["setpoints_compared"],
+        c["setpoint_max_diff_rad_s"]
+    );
+    assert_eq!(v["format"], "candump");
+    let ticks = rs["ticks"].as_u64().expect("ticks");
+    assert!(
+        v["ticks"].as_u64().expect("ticks").abs_diff(ticks) <= 2,
+        "{v}"
+    );
+    assert!(v["rx_frames"].as_u64().expect("rx") > 100 * 150, "{v}");
+    // The capture's setpoints are stamped when they reached the bus, a step's compute (×5)
+    // after their tick: the inferred ticks are late and see a few more encoder frames than
+    // the original ticks did. Measured: 91 of 112 within 0.25 rad/s, RMS 0.22 rad/s.
+    assert_eq!(c["setpoints_compared"], v["ticks"]);
+    let rms = c["setpoint_rms_diff_rad_s"].as_f64().expect("rms");
+    assert!(rms < 0.5, "{c}");
+    assert_eq!(v["final_mode"], "done", "{v}");
+}
+
+#[test]
+fn replay_onto_plays_the_recorded_inputs_with_their_timing() {
+    let _v = Vcan::new("bvcan12");
+    let d = dir();
+    let mcap = d.path().join("sim.mcap");
+    let st = Command::new(BIN)
+        .args(["sim", "--json", "--record", &mcap.display().to_string()])
+        .stdout(Stdio::null())
+        .status()
+        .expect("sim");
+    assert!(st.success());
+    let log = mcap_log::read(std::slice::from_ref(&mcap)).expect("read");
+    let recorded: Vec<RawFrame> = log
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            benthic::replay::Event::Rx { frame, .. } => Some(*frame),
+            _ => None,
+        })
+        .collect();
+    let sniffer = Sniffer::start("bvcan12");
+    let v = replay_json(&[
+        "replay",
+        &mcap.display().to_string(),
+        "--onto",
+        "bvcan12",
+        "--rate",
+        "20",
+    ]);
+    std::thread::sleep(Duration::from_millis(200));
+    let seen = sniffer.frames();
+    let span = wall(seen[0].at, seen[seen.len() - 1].at).as_secs_f64();
+    let planned = log.duration().as_secs_f64() / 20.0;
+    eprintln!(
+        "replay --onto x20: {} frames in {span:.3} s (planned {planned:.3} s), late max {} ms",
+        seen.len(),
+        v["late_max_ms"]
+    );
+    assert_eq!(v["frames"].as_u64(), Some(recorded.len() as u64));
+    assert_eq!(v["send_errors"], 0);
+    assert_eq!(
+        seen.iter().map(|s| s.frame).collect::<Vec<_>>(),
+        recorded,
+        "the recorded inputs, in order, bit for bit"
+    );
+    let last_rx = log
+        .events
+        .iter()
+        .rev()
+        .find_map(|e| match e {
+            benthic::replay::Event::Rx { at, .. } => Some(at.as_secs_f64()),
+            _ => None,
+        })
+        .expect("rx");
+    let expect_span = last_rx / 20.0;
+    assert!(
+        (span - expect_span).abs() < 0.1 * expect_span + 0.05,
+        "{span} vs {expect_span}"
+    );
+}
