@@ -110,18 +110,22 @@ mod tests {
         let (log, skipped) = read(&[p], 2.0).expect("reads");
         assert_eq!(skipped, 2);
         assert_eq!(log.ticks(), 1);
-        assert_eq!(log.rx_frames(), 2);
+        assert_eq!(
+            log.rx_frames(),
+            1,
+            "the input before the first tick is not fed"
+        );
         assert!(log.outputs[0].status.is_some());
         assert_eq!(
-            log.events[1],
+            log.events[0],
             Event::Tick {
-                now: Duration::from_millis(20)
+                now: Duration::ZERO
             }
         );
-        match log.events[2] {
+        match log.events[1] {
             Event::Rx { at, frame } => {
                 assert_eq!(frame.id, 0x101);
-                assert_eq!(at, Duration::from_millis(80));
+                assert_eq!(at, Duration::from_millis(60));
             }
             e => panic!("{e:?}"),
         }
