@@ -2,8 +2,9 @@
 //! configuration comes from the command line, and each `MotorSetpoint` (0x020) line marks a tick
 //! at its time stamp (the following `SupervisorStatus`, 0x200, is that tick's status). Every
 //! other classic 11-bit data frame is an input; remote, error and 29-bit frames are skipped and
-//! counted. The supervisor did not exist before its first tick, so input lines before the first
-//! setpoint line are not fed, and clock time = (stamp − first setpoint's stamp) × time scale.
+//! counted. The supervisor ticks at once when it starts, so inputs stamped more than
+//! [`STARTUP_WINDOW`] before the first setpoint line predate it (a capture started before the
+//! supervisor) and are not fed; clock time = (stamp − first fed stamp) × time scale.
 
 use super::{Event, Format, Log, ReplayError, TickOutputs};
 use crate::io::candump::{LogLine, parse_line};
@@ -13,6 +14,9 @@ use std::time::Duration;
 /// Setpoint and status ids of the contract: the supervisor's outputs.
 pub const SETPOINT_ID: u16 = 0x020;
 pub const STATUS_ID: u16 = 0x200;
+/// Inputs this long (wall) before the first setpoint line are fed: they arrived while the first
+/// tick computed (or, in `run --candump` logs, share its stamp).
+pub const STARTUP_WINDOW: Duration = Duration::from_millis(20);
 
 /// Reads the log(s) in order; `time_scale` is the recorded run's `--time-scale`.
 pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayError> {
@@ -33,8 +37,7 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
         losses: Vec::new(),
     };
     let mut skipped = 0u64;
-    let mut before_first_tick = 0u64;
-    let mut first: Option<Duration> = None;
+    let mut lines: Vec<(Duration, crate::io::frame::RawFrame)> = Vec::new();
     for path in paths {
         let text =
             String::from_utf8(super::read_bytes(path)?).map_err(|_| ReplayError::Content {
@@ -53,31 +56,40 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
                 }
             };
             log.messages += 1;
-            let Some(frame) = line.frame.to_raw() else {
-                skipped += 1;
-                continue;
-            };
-            if first.is_none() && frame.id != SETPOINT_ID {
-                before_first_tick += 1;
-                continue;
+            match line.frame.to_raw() {
+                Some(frame) => lines.push((line.time, frame)),
+                None => skipped += 1,
             }
-            let t0 = *first.get_or_insert(line.time);
-            let at = line.time.saturating_sub(t0).mul_f64(k);
-            match frame.id {
-                SETPOINT_ID => {
-                    log.events.push(Event::Tick { now: at });
-                    log.outputs.push(TickOutputs {
-                        setpoint: Some(frame),
-                        status: None,
-                    });
-                }
-                STATUS_ID => {
-                    if let Some(o) = log.outputs.last_mut() {
-                        o.status = Some(frame);
-                    }
-                }
-                _ => log.events.push(Event::Rx { frame, at }),
+        }
+    }
+    let first_tick = lines
+        .iter()
+        .find(|(_, f)| f.id == SETPOINT_ID)
+        .map(|(t, _)| *t);
+    let from = first_tick.map_or(Duration::ZERO, |t| t.saturating_sub(STARTUP_WINDOW));
+    let mut before_first_tick = 0u64;
+    let mut t0: Option<Duration> = None;
+    for (time, frame) in lines {
+        if time < from {
+            before_first_tick += 1;
+            continue;
+        }
+        let t0 = *t0.get_or_insert(time);
+        let at = time.saturating_sub(t0).mul_f64(k);
+        match frame.id {
+            SETPOINT_ID => {
+                log.events.push(Event::Tick { now: at });
+                log.outputs.push(TickOutputs {
+                    setpoint: Some(frame),
+                    status: None,
+                });
             }
+            STATUS_ID => {
+                if let Some(o) = log.outputs.last_mut() {
+                    o.status = Some(frame);
+                }
+            }
+            _ => log.events.push(Event::Rx { frame, at }),
         }
     }
     if before_first_tick > 0 {
@@ -99,7 +111,8 @@ mod tests {
         let p = dir.path().join("a.log");
         std::fs::write(
             &p,
-            "(100.000000) vcan0 100#000000000000\n\
+            "(99.900000) vcan0 111#0000000000000000\n\
+             (100.000000) vcan0 100#000000000000\n\
              (100.010000) vcan0 020#000000000000\n\
              (100.010100) vcan0 200#0000000000000000\n\
              (100.020000) vcan0 12345678#00\n\
@@ -110,22 +123,27 @@ mod tests {
         let (log, skipped) = read(&[p], 2.0).expect("reads");
         assert_eq!(skipped, 2);
         assert_eq!(log.ticks(), 1);
-        assert_eq!(
-            log.rx_frames(),
-            1,
-            "the input before the first tick is not fed"
-        );
+        // 99.9 s predates the supervisor (100 ms before its first setpoint); 100.0 s arrived
+        // while its first tick computed.
+        assert_eq!(log.rx_frames(), 2);
         assert!(log.outputs[0].status.is_some());
-        assert_eq!(
+        assert!(matches!(
             log.events[0],
+            Event::Rx {
+                at: Duration::ZERO,
+                ..
+            }
+        ));
+        assert_eq!(
+            log.events[1],
             Event::Tick {
-                now: Duration::ZERO
+                now: Duration::from_millis(20)
             }
         );
-        match log.events[1] {
+        match log.events[2] {
             Event::Rx { at, frame } => {
                 assert_eq!(frame.id, 0x101);
-                assert_eq!(at, Duration::from_millis(60));
+                assert_eq!(at, Duration::from_millis(80));
             }
             e => panic!("{e:?}"),
         }

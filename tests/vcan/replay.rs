@@ -54,9 +54,20 @@ fn dir() -> tempfile::TempDir {
 /// scale, duration), the supervisor records with `rec`. Logging at "error": the estimator's
 /// late-odometry warnings would otherwise fill the stderr pipes, which are read at the end.
 fn closed_loop(iface: &str, mission: &[&str], rec: &[&str]) -> (Value, Value) {
+    closed_loop_with(iface, mission, rec, &[])
+}
+
+/// As [`closed_loop`], the vehicle recording with `vehicle_rec`.
+fn closed_loop_with(
+    iface: &str,
+    mission: &[&str],
+    rec: &[&str],
+    vehicle_rec: &[&str],
+) -> (Value, Value) {
     let safety = relaxed_safety();
     let mut v = args(&["vehicle-sim", "--iface", iface, "--exit-on-done"]);
     v.extend(args(mission));
+    v.extend(args(vehicle_rec));
     let vehicle = Proc::spawn_logging("vehicle-sim", &v, "error");
     std::thread::sleep(Duration::from_millis(200));
     let mut r = args(&[
@@ -94,18 +105,40 @@ fn a_run_recording_over_vcan_replays_bit_exact() {
     let d = dir();
     let mcap = d.path().join("run.mcap");
     let log = d.path().join("run.log");
-    let (rs, _) = recorded_loop(
+    let vmcap = d.path().join("vehicle.mcap");
+    let (rs, vs) = closed_loop_with(
         "bvcan8",
+        &["--time-scale", "5", "--max-duration-s", "300"],
         &[
             "--record",
             &mcap.display().to_string(),
             "--candump",
             &log.display().to_string(),
         ],
+        &["--record", &vmcap.display().to_string()],
     );
+    assert_eq!(rs["final_mode"], "done", "{rs}");
     let ticks = rs["ticks"].as_u64().expect("ticks");
     assert_eq!(rs["record"]["ticks"].as_u64(), Some(ticks));
     assert_eq!(rs["record"]["errors"], 0);
+    // The vehicle's recording: the setpoints and status it received, its sensor frames, truth.
+    assert_eq!(vs["record"]["errors"], 0, "{vs}");
+    let vbuf = std::fs::read(&vmcap).expect("vehicle recording");
+    let vscan = mcap_log::scan(&vbuf, &vmcap).expect("scan");
+    assert!(vscan.loss.is_none());
+    assert_eq!(vscan.metadata[0].metadata["node"], "vehicle");
+    let count = |topic: &str| {
+        vscan
+            .messages
+            .iter()
+            .filter(|m| vscan.channels[&m.channel_id].topic == topic)
+            .count()
+    };
+    assert!(
+        count("/can/rx") as u64 >= 2 * ticks - 4,
+        "setpoint + status per tick"
+    );
+    assert!(count("/can/tx") > 100 * 150 && count("/truth/pose") > 100 * 9);
     let v = replay_json(&["replay", &mcap.display().to_string(), "--check", "--json"]);
     eprintln!(
         "run over vcan: {ticks} ticks recorded; replay {:.1} s of log in {:.3} s; check {}",
