@@ -166,7 +166,8 @@ fn a_run_recording_over_vcan_replays_bit_exact() {
 /// phase against the replayed frames is arbitrary (up to a period, 100 ms = 0.1 m at 1 m/s of
 /// reference offset, since its route clock starts at its own first tick), so a frame can fall
 /// into a different tick than originally; canplayer's and the guest's scheduling jitter adds
-/// to it. Measured in the guest: max 0.59 rad/s, mean 0.18 rad/s (setpoints ≈ 3.3 rad/s).
+/// to it. Measured in the guest over two runs: max 0.15–0.59 rad/s, mean 0.06–0.18 rad/s
+/// (setpoints ≈ 3.3 rad/s).
 /// Bit-exact reproduction is `benthic replay`'s job (the recorded tick times are replayed).
 const TOL_RAD_S: f64 = 0.8;
 const MEAN_TOL_RAD_S: f64 = 0.3;
@@ -317,11 +318,12 @@ fn a_candump_l_capture_of_a_closed_loop_is_read_by_benthic_replay() {
     );
     assert!(v["rx_frames"].as_u64().expect("rx") > 100 * 150, "{v}");
     // The capture's setpoints are stamped when they reached the bus, a step's compute (×5)
-    // after their tick: the inferred ticks are late and see a few more encoder frames than
-    // the original ticks did. Measured: 91 of 112 within 0.25 rad/s, RMS 0.22 rad/s.
+    // after their tick: the inferred ticks are late and can see an encoder frame more than the
+    // original ticks did. Measured: 112 of 112 within 0.25 rad/s, max 0.134 rad/s.
     assert_eq!(c["setpoints_compared"], v["ticks"]);
-    let rms = c["setpoint_rms_diff_rad_s"].as_f64().expect("rms");
-    assert!(rms < 0.5, "{c}");
+    let within = c["setpoints_within_tolerance"].as_f64().expect("n");
+    let compared = c["setpoints_compared"].as_f64().expect("n");
+    assert!(within >= 0.95 * compared, "{c}");
     assert_eq!(v["final_mode"], "done", "{v}");
 }
 
