@@ -14,6 +14,8 @@ pub mod model;
 pub mod notify;
 pub mod plan;
 pub mod ratelimit;
+pub mod record;
+pub mod replay;
 pub mod report;
 pub mod route;
 pub mod runtime;

@@ -16,7 +16,8 @@ use benthic::runtime::service::Service;
 use benthic::runtime::simulate::SimulateConfig;
 use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::vehicle::VehicleConfig;
-use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor_with, run_vehicle};
+use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor_with, run_vehicle_recorded};
+use benthic::safety::SafetyConfig;
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
 use benthic::sim::runner::run_closed_loop;
@@ -24,6 +25,12 @@ use benthic::supervisor::ControllerChoice;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::time::Duration;
+
+#[path = "cli/record.rs"]
+mod record_cli;
+use benthic::record::mcap_sink::Node;
+use benthic::record::recipe::RunRecipe;
+use record_cli::{parse_controller, recipe_of};
 
 #[derive(Parser)]
 #[command(
@@ -53,6 +60,9 @@ enum Command {
     /// Validate a deployment config (benthic.toml): print the effective configuration, or every
     /// problem (file, field, allowed range) and exit non-zero.
     CheckConfig(CheckConfigArgs),
+    /// Replay a recording (MCAP) or candump log through the supervisor core (--check compares
+    /// every output), or play its inputs onto a CAN interface (--onto).
+    Replay(record_cli::ReplayArgs),
 }
 
 #[derive(clap::Args)]
@@ -98,6 +108,8 @@ struct MissionArgs {
     /// End when the supervisor reports Done.
     #[arg(long)]
     exit_on_done: bool,
+    #[command(flatten)]
+    record: record_cli::RecordArgs,
 }
 
 #[derive(clap::Args)]
@@ -123,6 +135,9 @@ struct RunArgs {
     /// seconds (run clock) after the start.
     #[arg(long, hide = true)]
     inject_hang_after_s: Option<f64>,
+    /// Also write every frame received and sent as a `candump -l` log.
+    #[arg(long)]
+    candump: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -206,6 +221,11 @@ struct SimArgs {
     /// Chassis test: σ of the track-speed measurement in m/s (default 0.005).
     #[arg(long, requires = "chassis_test")]
     chassis_noise_mps: Option<f64>,
+    #[command(flatten)]
+    record: record_cli::RecordArgs,
+    /// With --record: pace the run at K× real time (default: as fast as possible).
+    #[arg(long, requires = "record")]
+    time_scale: Option<f64>,
 }
 
 #[derive(clap::Args)]
@@ -272,12 +292,16 @@ fn run() -> Result<()> {
     benthic::logging::init(default_filter);
     match cli.command {
         Command::Sim(args) if args.chassis_test => chassis(args),
+        Command::Sim(args) if args.record.record.is_some() => sim_record(args),
         Command::Sim(args) => sim(args),
         Command::Plan(args) => plan(args),
         Command::Calibrate(args) => calibrate(args),
         Command::Run(args) => run_on_can(args),
         Command::VehicleSim(args) => vehicle_sim(args),
         Command::CheckConfig(args) => check_config(args),
+        Command::Replay(args) => {
+            record_cli::replay_cmd(&args, &|| record_cli::replay_recipe(&args))
+        }
     }
 }
 
@@ -442,6 +466,78 @@ fn run_overrides(args: &RunArgs) -> Result<Overrides> {
     Ok(flags.overrides(&cwd)?)
 }
 
+fn mission_recipe(
+    a: &MissionArgs,
+    controller: ControllerChoice,
+    safety: SafetyConfig,
+) -> Result<RunRecipe> {
+    recipe_of(
+        a.scenario.as_deref().unwrap_or("case1"),
+        a.seed,
+        a.period_ms,
+        a.start.as_deref().unwrap_or("flying"),
+        a.calibration.as_ref(),
+        !a.no_correction,
+        controller,
+        safety,
+        a.time_scale,
+    )
+}
+
+fn obstacles(m: &Mission) -> Vec<(f64, f64, f64)> {
+    m.scenario
+        .obstacles
+        .iter()
+        .map(|o| (o.centre_x_m, o.centre_y_m, o.radius_m))
+        .collect()
+}
+
+/// The recipe stored in a recording of `run`: the effective scenario source (relative to the
+/// config file), controller, calibration and safety of the deployment config.
+fn deploy_recipe(
+    cfg: &DeployConfig,
+    config_path: Option<&std::path::Path>,
+    time_scale: f64,
+) -> Result<RunRecipe> {
+    let m = &cfg.mission_section;
+    let scenario = match config_path.and_then(std::path::Path::parent) {
+        Some(dir) if m.scenario.ends_with(".toml") => dir.join(&m.scenario).display().to_string(),
+        _ => m.scenario.clone(),
+    };
+    recipe_of(
+        &scenario,
+        m.seed,
+        m.period_ms,
+        &m.start,
+        cfg.calibration_path.as_ref(),
+        cfg.controller.correction,
+        cfg.controller.kind,
+        cfg.safety.clone(),
+        time_scale,
+    )
+}
+
+fn sim_record(args: SimArgs) -> Result<()> {
+    let controller = match args.controller.as_str() {
+        "all" | "paper" => ControllerChoice::MpcKf,
+        s => parse_controller(s)?,
+    };
+    let k = args.time_scale.unwrap_or(1.0);
+    benthic::runtime::mission::check_time_scale(k)?;
+    let recipe = recipe_of(
+        &args.scenario,
+        args.seed,
+        None,
+        "flying",
+        args.calibration.as_ref(),
+        !args.no_correction,
+        controller,
+        SafetyConfig::unattended(),
+        k,
+    )?;
+    record_cli::sim_record(&recipe, &args.record, args.time_scale, args.json)
+}
+
 fn run_on_can(args: RunArgs) -> Result<()> {
     let overrides = run_overrides(&args)?;
     let cfg = match &args.config {
@@ -465,6 +561,16 @@ fn run_on_can(args: RunArgs) -> Result<()> {
     let reload = args.config.clone().map(|p| (p, overrides.clone()));
     let service = Service::systemd(&cfg, reload, a.time_scale, hang_after);
     let codec = cfg.codec()?;
+    let recipe = deploy_recipe(&cfg, args.config.as_deref(), a.time_scale)?;
+    let mut tee = record_cli::recorders(
+        &a.record,
+        args.candump
+            .as_ref()
+            .map(|p| (p, cfg.can.iface.as_str(), a.time_scale)),
+        &recipe,
+        Node::Supervisor,
+        obstacles(&cfg.mission),
+    )?;
     let summary = run_supervisor_with(
         RunOptions {
             iface: cfg.can.iface.clone(),
@@ -478,35 +584,44 @@ fn run_on_can(args: RunArgs) -> Result<()> {
         },
         codec,
         service,
+        &mut tee,
     )?;
-    println!("{}", serde_json::to_string(&summary)?);
+    let v = record_cli::with_record(serde_json::to_value(&summary)?, &mut tee)?;
+    println!("{v}");
     Ok(())
 }
 
 fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
     let a = &args.mission;
-    let summary = run_vehicle(VehicleOptions {
-        iface: a.iface.clone().context("vehicle-sim needs --iface")?,
-        mission: mission(a)?,
-        calibration: load_calibration(a.calibration.as_ref())?,
-        correction: !a.no_correction,
-        time_scale: a.time_scale,
-        vehicle: VehicleConfig {
-            silence_encoders_after: args
-                .silence_encoders_after_s
-                .map(|s| seconds("--silence-encoders-after-s", s))
-                .transpose()?,
-            ..VehicleConfig::default()
+    let m = mission(a)?;
+    let recipe = mission_recipe(a, ControllerChoice::MpcKf, SafetyConfig::default())?;
+    let mut tee = record_cli::recorders(&a.record, None, &recipe, Node::Vehicle, obstacles(&m))?;
+    let summary = run_vehicle_recorded(
+        VehicleOptions {
+            iface: a.iface.clone().context("vehicle-sim needs --iface")?,
+            mission: m,
+            calibration: load_calibration(a.calibration.as_ref())?,
+            correction: !a.no_correction,
+            time_scale: a.time_scale,
+            vehicle: VehicleConfig {
+                silence_encoders_after: args
+                    .silence_encoders_after_s
+                    .map(|s| seconds("--silence-encoders-after-s", s))
+                    .transpose()?,
+                ..VehicleConfig::default()
+            },
+            simulate: SimulateConfig {
+                exit_on_done: a.exit_on_done,
+                max_duration: a
+                    .max_duration_s
+                    .map(|s| seconds("--max-duration-s", s))
+                    .transpose()?,
+            },
         },
-        simulate: SimulateConfig {
-            exit_on_done: a.exit_on_done,
-            max_duration: a
-                .max_duration_s
-                .map(|s| seconds("--max-duration-s", s))
-                .transpose()?,
-        },
-    })?;
-    println!("{}", serde_json::to_string(&summary)?);
+        &mut tee,
+    )?;
+    let v = record_cli::with_record(serde_json::to_value(&summary)?, &mut tee)?;
+    println!("{v}");
     Ok(())
 }
 

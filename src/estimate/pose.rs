@@ -328,20 +328,27 @@ impl PoseFilter {
     pub fn predict_to(&mut self, t: Duration, odometry: BodyRates) {
         if !(odometry.speed_mps.is_finite() && odometry.yaw_rate_rad_s.is_finite()) {
             self.stats.invalid_predicts += 1;
-            warn!(
-                speed_mps = odometry.speed_mps,
-                yaw_rate_rad_s = odometry.yaw_rate_rad_s,
-                "estimator: non-finite odometry ignored"
-            );
+            // Counted always, logged at counts 1, 2, 4, …: a stuck sender must not flood the log.
+            if self.stats.invalid_predicts.is_power_of_two() {
+                warn!(
+                    speed_mps = odometry.speed_mps,
+                    yaw_rate_rad_s = odometry.yaw_rate_rad_s,
+                    count = self.stats.invalid_predicts,
+                    "estimator: non-finite odometry ignored"
+                );
+            }
             return;
         }
         if t < self.core.t {
             self.stats.stale_predicts += 1;
-            warn!(
-                t_s = t.as_secs_f64(),
-                filter_t_s = self.core.t.as_secs_f64(),
-                "estimator: odometry older than the filter time ignored"
-            );
+            if self.stats.stale_predicts.is_power_of_two() {
+                warn!(
+                    t_s = t.as_secs_f64(),
+                    filter_t_s = self.core.t.as_secs_f64(),
+                    count = self.stats.stale_predicts,
+                    "estimator: odometry older than the filter time ignored"
+                );
+            }
             return;
         }
         if t == self.core.t {

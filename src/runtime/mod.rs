@@ -9,6 +9,7 @@
 
 pub mod clock;
 pub mod core;
+pub mod inproc;
 pub mod mission;
 pub mod service;
 pub mod simulate;
@@ -96,7 +97,7 @@ fn runtime() -> Result<tokio::runtime::Runtime, RuntimeError> {
 }
 
 /// Resolves on SIGINT or SIGTERM (or never, if the handlers cannot be installed).
-async fn shutdown_signal() {
+pub async fn shutdown_signal() {
     let term = async {
         match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
             Ok(mut s) => {
@@ -121,14 +122,21 @@ async fn shutdown_signal() {
 
 /// `benthic run`: the supervisor on `opts.iface` until done, a signal or the duration limit.
 pub fn run_supervisor(opts: RunOptions) -> Result<RunSummary, RuntimeError> {
-    run_supervisor_with(opts, Codec::embedded()?, service::Service::none())
+    run_supervisor_with(
+        opts,
+        Codec::embedded()?,
+        service::Service::none(),
+        &mut crate::record::NoRecorder,
+    )
 }
 
-/// [`run_supervisor`] with a given codec (a configured DBC) and the service hooks.
+/// [`run_supervisor`] with a given codec (a configured DBC), the service hooks and a recorder
+/// (finished when the loop stops, before STOPPING=1).
 pub fn run_supervisor_with(
     opts: RunOptions,
     codec: Codec,
     mut svc: service::Service,
+    rec: &mut dyn crate::record::Recorder,
 ) -> Result<RunSummary, RuntimeError> {
     check_iface(&opts.iface)?;
     check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
@@ -156,6 +164,7 @@ pub fn run_supervisor_with(
             &opts.run,
             shutdown_signal(),
             &mut svc,
+            rec,
         )
         .await
     }))
@@ -163,6 +172,14 @@ pub fn run_supervisor_with(
 
 /// `benthic vehicle-sim`: the truth model on `opts.iface`.
 pub fn run_vehicle(opts: VehicleOptions) -> Result<VehicleSummary, RuntimeError> {
+    run_vehicle_recorded(opts, &mut crate::record::NoRecorder)
+}
+
+/// As [`run_vehicle`], recording into `rec` (finished by the caller).
+pub fn run_vehicle_recorded(
+    opts: VehicleOptions,
+    rec: &mut dyn crate::record::Recorder,
+) -> Result<VehicleSummary, RuntimeError> {
     check_iface(&opts.iface)?;
     check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
     let launch = opts
@@ -178,12 +195,13 @@ pub fn run_vehicle(opts: VehicleOptions) -> Result<VehicleSummary, RuntimeError>
             },
             crate::io::link::LinkConfig::default(),
         );
-        simulate::simulate(
+        simulate::simulate_recorded(
             &mut sim,
             &mut link,
             &clock,
             &opts.simulate,
             shutdown_signal(),
+            rec,
         )
         .await
     }))

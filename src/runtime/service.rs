@@ -14,6 +14,7 @@ use crate::config::{DeployConfig, Overrides};
 use crate::io::link::Link;
 use crate::io::socket::BusOpener;
 use crate::notify::{Lifecycle, NoNotifier, Notice, Notifier, SdNotifier};
+use crate::record::Recorder;
 use crate::runtime::core::RuntimeCore;
 use crate::supervisor::StepOutput;
 use serde::Serialize;
@@ -265,9 +266,21 @@ impl Service {
     }
 
     /// Shutdown: a disabled zero setpoint on the bus, then STOPPING=1.
-    pub(crate) fn on_stop<O: BusOpener>(&mut self, core: &mut RuntimeCore, link: &mut Link<O>) {
-        link.send(core.stop_frame());
-        // The recording is closed here, after the last frame and before STOPPING=1.
+    pub(crate) fn on_stop<O: BusOpener>(
+        &mut self,
+        core: &mut RuntimeCore,
+        link: &mut Link<O>,
+        now: Duration,
+        rec: &mut dyn Recorder,
+    ) {
+        let stop = core.stop_frame();
+        link.send(stop);
+        rec.tx(&stop, now);
+        // The recording is closed after the last frame and before STOPPING=1 (`finish` is
+        // idempotent: the caller's own finish returns the same summary).
+        if let Err(e) = rec.finish() {
+            tracing::error!(error = %e, "recording could not be finished");
+        }
         let sup = core.supervisor();
         let (mode, cycle) = (sup.mode(), sup.cycle());
         let faults = sup

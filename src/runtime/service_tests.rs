@@ -108,6 +108,7 @@ async fn ready_after_sensors_pings_from_the_tick_and_stopping_after_the_zero_set
     );
     // Sensors only from 1.5 s on.
     let sensors_from = Duration::from_millis(1500);
+    let mut rec = crate::record::NoRecorder;
     let (s, ()) = tokio::join!(
         supervise_with(
             &mut c,
@@ -115,7 +116,8 @@ async fn ready_after_sensors_pings_from_the_tick_and_stopping_after_the_zero_set
             &clock,
             &cfg,
             std::future::pending(),
-            &mut svc
+            &mut svc,
+            &mut rec,
         ),
         vehicle(h.clone(), m, clock, sensors_from, Duration::from_secs(4))
     );
@@ -237,6 +239,7 @@ async fn reloads_apply_between_ticks_without_a_missed_tick_and_bad_ones_change_n
             tokio::time::sleep(Duration::from_millis(1000)).await;
         }
     };
+    let mut rec = crate::record::NoRecorder;
     let (s, (), ()) = tokio::join!(
         supervise_with(
             &mut c,
@@ -244,7 +247,8 @@ async fn reloads_apply_between_ticks_without_a_missed_tick_and_bad_ones_change_n
             &clock,
             &cfg,
             std::future::pending(),
-            &mut svc
+            &mut svc,
+            &mut rec,
         ),
         vehicle(h, m, clock, Duration::ZERO, Duration::from_secs(6)),
         requests

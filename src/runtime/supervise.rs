@@ -10,6 +10,7 @@
 use crate::io::clock::Clock;
 use crate::io::link::{Link, LinkConfig, LinkEvent, LinkStats};
 use crate::io::socket::BusOpener;
+use crate::record::{NoRecorder, Recorder};
 use crate::runtime::clock::ScaledClock;
 use crate::runtime::core::{CoreStats, RuntimeCore};
 use crate::runtime::service::{Service, ServiceSummary};
@@ -104,10 +105,20 @@ pub async fn supervise<O: BusOpener>(
     cfg: &RunConfig,
     shutdown: impl Future<Output = ()>,
 ) -> RunSummary {
-    supervise_with(core, link, clock, cfg, shutdown, &mut Service::none()).await
+    supervise_with(
+        core,
+        link,
+        clock,
+        cfg,
+        shutdown,
+        &mut Service::none(),
+        &mut NoRecorder,
+    )
+    .await
 }
 
-/// [`supervise`] with the service hooks (sd_notify from the tick, reloads between ticks).
+/// [`supervise`] with the service hooks (sd_notify from the tick, reloads between ticks) and a
+/// recorder that sees every frame and tick (see `crate::record`).
 pub async fn supervise_with<O: BusOpener>(
     core: &mut RuntimeCore,
     link: &mut Link<O>,
@@ -115,6 +126,7 @@ pub async fn supervise_with<O: BusOpener>(
     cfg: &RunConfig,
     shutdown: impl Future<Output = ()>,
     svc: &mut Service,
+    rec: &mut dyn Recorder,
 ) -> RunSummary {
     let period = core.supervisor().config().period;
     let wall_period = clock.to_wall(period);
@@ -142,7 +154,7 @@ pub async fn supervise_with<O: BusOpener>(
                 }
                 svc.before_tick(now);
                 // Everything that arrived before the tick belongs to it.
-                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev));
+                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev, rec));
                 let t = core.tick(now);
                 let stepped = Instant::now();
                 link.send(t.setpoint);
@@ -150,6 +162,11 @@ pub async fn supervise_with<O: BusOpener>(
                 let sent = Instant::now();
                 if let Some(s) = t.status {
                     link.send(s);
+                }
+                rec.tick(now, &t, core.supervisor());
+                rec.tx(&t.setpoint, now);
+                if let Some(s) = &t.status {
+                    rec.tx(s, now);
                 }
                 svc.after_tick(core, &t.out);
                 ticks += 1;
@@ -168,10 +185,10 @@ pub async fn supervise_with<O: BusOpener>(
                 }
             }
             () = svc.trigger().recv() => svc.on_reload(core),
-            ev = link.next() => on_link_event(core, clock, ev),
+            ev = link.next() => on_link_event(core, clock, ev, rec),
         }
     };
-    svc.on_stop(core, link);
+    svc.on_stop(core, link, clock.now(), rec);
     let sup = core.supervisor();
     RunSummary {
         iface: link.name().to_string(),
@@ -199,10 +216,16 @@ pub async fn supervise_with<O: BusOpener>(
     }
 }
 
-fn on_link_event(core: &mut RuntimeCore, clock: &ScaledClock, ev: LinkEvent) {
+fn on_link_event(
+    core: &mut RuntimeCore,
+    clock: &ScaledClock,
+    ev: LinkEvent,
+    rec: &mut dyn Recorder,
+) {
     match ev {
         LinkEvent::Frame { frame, kernel_time } => {
             let at = kernel_time.map_or_else(|| clock.now(), |k| clock.from_kernel(k));
+            rec.rx(&frame, at);
             core.on_frame(&frame, at);
         }
         LinkEvent::Up => tracing::info!("CAN link up"),

@@ -5,5 +5,7 @@ mod closed_loop;
 mod config;
 mod disturbance;
 mod fuzz;
+mod record;
+mod record_python;
 mod replan;
 mod systemd;

@@ -14,6 +14,7 @@
 
 mod codec;
 mod harness;
+mod replay;
 mod service;
 
 use benthic::io::dbc::MessageKind;
