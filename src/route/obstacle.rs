@@ -422,7 +422,9 @@ mod tests {
                 }
             }
             let lower = min_enclosing_circle(&pts).unwrap().radius_m;
-            prop_assert!(e.radius_m >= lower - 1e-9);
+            // Containment is only checked to 1e-9, so `e` may be that much small (seen: two
+            // circles 30 m apart, one of radius 0).
+            prop_assert!(e.radius_m >= lower - 2e-9, "{} vs {}", e.radius_m, lower);
             prop_assert!(e.radius_m - lower <= 1e-4 * (1.0 + e.radius_m), "{} vs {}", e.radius_m, lower);
         }
     }
