@@ -14,7 +14,7 @@ use crate::config::{DeployConfig, Overrides};
 use crate::io::link::Link;
 use crate::io::socket::BusOpener;
 use crate::notify::{Lifecycle, NoNotifier, Notice, Notifier, SdNotifier};
-use crate::record::Recorder;
+use crate::record::{Level, Recorder};
 use crate::runtime::core::RuntimeCore;
 use crate::supervisor::StepOutput;
 use serde::Serialize;
@@ -273,9 +273,10 @@ impl Service {
         now: Duration,
         rec: &mut dyn Recorder,
     ) {
-        let stop = core.stop_frame();
-        link.send(stop);
-        rec.tx(&stop, now);
+        link.send(core.stop_frame());
+        // An event, not a /can/tx frame: replay compares /can/tx with the ticks it re-runs, and
+        // the shutdown frame is not a tick's output.
+        rec.event(now, Level::Info, "shutdown: disabled zero setpoint sent");
         // The recording is closed after the last frame and before STOPPING=1 (`finish` is
         // idempotent: the caller's own finish returns the same summary).
         if let Err(e) = rec.finish() {
