@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::ControlError;
+use super::dense::WarmStart;
 
 /// Where the Jacobians A_k, B_k of the error model are evaluated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -28,6 +29,18 @@ pub enum QpForm {
     /// condensed/sparse 108/203 µs at (10,5), 292/348 at (20,10), 391/419 at (25,12),
     /// 565/509 at (30,15), 950/657 at (40,20)).
     Auto,
+}
+
+/// Which solver takes the condensed QP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QpSolver {
+    /// Clarabel (persistent solver updated in place) for both forms.
+    Clarabel,
+    /// The dense interior-point fast path (`control::dense`) on the condensed form, with
+    /// Clarabel re-solving every cycle the fast path does not report optimal. Needs
+    /// `qp_form = condensed` or `auto` (which then always means condensed).
+    Dense,
 }
 
 /// Largest prediction horizon for which [`QpForm::Auto`] chooses the condensed form.
@@ -96,6 +109,10 @@ pub struct MpcConfig {
     pub feedforward_residual: bool,
     /// QP layout handed to Clarabel.
     pub qp_form: QpForm,
+    /// Solver of the QP (`--qp clarabel|dense` on `benthic sim`).
+    pub qp_solver: QpSolver,
+    /// Starting point of each dense solve (ignored by Clarabel).
+    pub dense_warm_start: WarmStart,
     /// Clarabel iteration budget. Exact solves take ~12–16 iterations; 50 leaves room for
     /// hard steps while bounding the worst case.
     pub max_iter: u32,
@@ -121,6 +138,8 @@ impl Default for MpcConfig {
             linearisation: Linearisation::Ltv,
             feedforward_residual: true,
             qp_form: QpForm::Auto,
+            qp_solver: QpSolver::Clarabel,
+            dense_warm_start: WarmStart::PrimalDual,
             max_iter: 50,
             time_limit_fraction: 0.5,
             max_consecutive_failures: 3,
@@ -200,6 +219,12 @@ impl MpcConfig {
                 field: "mpc.corridor_points",
                 value: self.corridor_points as f64,
                 allowed: "0..=max(np-1, 1)",
+            });
+        }
+        if self.qp_solver == QpSolver::Dense && self.qp_form == QpForm::Sparse {
+            return Err(ControlError::SolverForm {
+                solver: "dense",
+                form: "sparse",
             });
         }
         range(
@@ -385,7 +410,20 @@ mod tests {
         assert_eq!(c.linearisation, Linearisation::Frozen);
         assert_eq!(c.qp_form, QpForm::Sparse);
         assert_eq!(c.q, [10.0, 10.0, 5.0]);
+        assert_eq!(c.qp_solver, QpSolver::Clarabel);
         assert!(toml::from_str::<MpcConfig>("npp = 3").is_err());
+        let c: MpcConfig =
+            toml::from_str("qp_solver = \"dense\"\ndense_warm_start = \"primal\"").unwrap();
+        assert_eq!(c.qp_solver, QpSolver::Dense);
+        assert_eq!(c.dense_warm_start, WarmStart::Primal);
+        assert!(c.validate().is_ok());
+        assert!(toml::from_str::<MpcConfig>("qp_solver = \"osqp\"").is_err());
+        let bad = MpcConfig {
+            qp_form: QpForm::Sparse,
+            ..c
+        };
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("mpc.qp_solver") && e.contains("sparse"), "{e}");
     }
 
     #[test]

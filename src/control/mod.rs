@@ -11,6 +11,7 @@
 //!   supervisor must enter its Stopping mode on `Exhausted`.
 
 pub mod config;
+pub mod dense;
 pub mod mpc;
 pub mod nmpc;
 mod nmpc_qp;
@@ -29,7 +30,7 @@ use thiserror::Error;
 
 use crate::model::{ModelError, Pose, WheelSpeeds};
 
-pub use config::{InputLimits, Linearisation, MpcConfig, QpForm, corridor_steps};
+pub use config::{InputLimits, Linearisation, MpcConfig, QpForm, QpSolver, corridor_steps};
 pub use mpc::LtvMpc;
 pub use nmpc::{Nmpc, NmpcConfig, NmpcRti, Shooting};
 
@@ -181,6 +182,13 @@ pub enum ControlError {
     Vehicle(#[from] ModelError),
     #[error("control period = {value_s} s is out of range; allowed 0.001..=60 s")]
     Period { value_s: f64 },
+    #[error(
+        "mpc.qp_solver = {solver} cannot solve mpc.qp_form = {form}; allowed: condensed or auto"
+    )]
+    SolverForm {
+        solver: &'static str,
+        form: &'static str,
+    },
     #[error("Clarabel setup failed: {reason}")]
     Setup { reason: String },
 }

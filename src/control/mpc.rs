@@ -10,12 +10,13 @@ use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, S
 use nalgebra::Vector3;
 use tracing::warn;
 
+use super::dense::{FastPath, IpmSettings, IpmStatus};
 use super::predict::Prediction;
 use super::qp::{CondensedQp, Plan, QpParams, StepData, ws};
 use super::sparse::SparseQp;
 use super::{
     ControlError, ControlOutput, Controller, InputFault, InputLimits, Linearisation,
-    MAX_TRACKING_ERROR_M, MpcConfig, QpForm, ReferenceWindow, SolveFailure, SolveOutcome,
+    MAX_TRACKING_ERROR_M, MpcConfig, QpForm, QpSolver, ReferenceWindow, SolveFailure, SolveOutcome,
     corridor_steps,
 };
 use crate::model::{Pose, VehicleParams, WheelSpeeds, wrap_angle};
@@ -40,6 +41,12 @@ pub struct MpcStats {
     pub exhausted: u64,
     /// Solver rebuilds after a refused in-place update (or a caught panic).
     pub rebuilds: u64,
+    /// Cycles the dense fast path solved (`qp_solver = dense`; also counted in `solved`).
+    pub dense_solved: u64,
+    /// Cycles the fast path did not report optimal and Clarabel re-solved.
+    pub dense_fallbacks: u64,
+    /// Dense interior-point iterations, all cycles.
+    pub dense_iterations: u64,
 }
 
 #[derive(Debug, Clone)]
@@ -104,6 +111,8 @@ pub struct LtvMpc {
     qp: Qp,
     settings: DefaultSettings<f64>,
     solver: Option<DefaultSolver<f64>>,
+    /// The dense fast path (condensed form, `qp_solver = dense`); Clarabel is the fallback.
+    fast: Option<FastPath>,
     plan: Plan,
     work: Plan,
     plan_valid: bool,
@@ -170,10 +179,23 @@ impl LtvMpc {
             slack_max_m: cfg.slack_max_m,
             limits,
         };
-        let form = cfg.qp_form.resolve(np);
-        let qp = match form {
-            QpForm::Sparse => Qp::Sparse(SparseQp::new(prm, &steps)),
-            _ => Qp::Condensed(CondensedQp::new(prm, &steps)),
+        let form = match cfg.qp_solver {
+            QpSolver::Dense => QpForm::Condensed,
+            QpSolver::Clarabel => cfg.qp_form.resolve(np),
+        };
+        let (qp, fast) = match form {
+            QpForm::Sparse => (Qp::Sparse(SparseQp::new(prm, &steps)), None),
+            _ => {
+                let c = CondensedQp::new(prm, &steps);
+                let fast = (cfg.qp_solver == QpSolver::Dense).then(|| {
+                    let st = IpmSettings {
+                        max_iter: cfg.max_iter,
+                        ..IpmSettings::default()
+                    };
+                    FastPath::new(&c, st, cfg.dense_warm_start)
+                });
+                (Qp::Condensed(c), fast)
+            }
         };
         let settings = solver_settings(cfg.max_iter, cfg.time_limit_fraction * dt_s);
         let mut s = Self {
@@ -187,6 +209,7 @@ impl LtvMpc {
             qp,
             settings,
             solver: None,
+            fast,
             plan: Plan::new(np, nc),
             work: Plan::new(np, nc),
             plan_valid: false,
@@ -221,6 +244,11 @@ impl LtvMpc {
 
     pub fn stats(&self) -> MpcStats {
         self.stats
+    }
+
+    /// The QP solver in use.
+    pub fn qp_solver(&self) -> QpSolver {
+        self.cfg.qp_solver
     }
 
     /// The QP form in use (`Auto` resolved).
@@ -350,6 +378,9 @@ impl LtvMpc {
     ) -> ControlOutput {
         self.stats.failures += 1;
         self.consecutive_failures = self.consecutive_failures.saturating_add(1);
+        if let Some(f) = self.fast.as_mut() {
+            f.invalidate_warm();
+        }
         let base = if u_prev.is_finite() {
             u_prev
         } else {
@@ -397,6 +428,38 @@ impl LtvMpc {
     }
 }
 
+impl LtvMpc {
+    /// Makes the freshly decoded `work` plan current and applies its first move.
+    fn accept_plan(
+        &mut self,
+        outcome: SolveOutcome,
+        u_prev: WheelSpeeds,
+        iterations: u32,
+        solver_time: Duration,
+    ) -> ControlOutput {
+        std::mem::swap(&mut self.plan, &mut self.work);
+        self.plan_valid = true;
+        self.plan_age = 0;
+        self.consecutive_failures = 0;
+        let u0 = self.plan.inputs[0];
+        // The solver meets the bounds to ~1e-9; clamping makes them exact.
+        let command = WheelSpeeds::new(
+            self.limits.clamp(u0.left_rad_s, u_prev.left_rad_s),
+            self.limits.clamp(u0.right_rad_s, u_prev.right_rad_s),
+        );
+        self.last_command = Some(command);
+        ControlOutput {
+            command,
+            outcome,
+            iterations,
+            solver_time,
+            slack: self.plan.slack_m,
+            consecutive_failures: 0,
+            predicted: self.plan.predicted.clone(),
+        }
+    }
+}
+
 fn failure_of(status: SolverStatus) -> Option<SolveFailure> {
     Some(match status {
         SolverStatus::Solved | SolverStatus::AlmostSolved => return None,
@@ -438,9 +501,40 @@ impl Controller for LtvMpc {
                 Duration::ZERO,
             );
         }
+        let mut dense_iterations = 0;
+        if let (Some(fast), Qp::Condensed(c)) = (self.fast.as_mut(), &mut self.qp) {
+            let info = fast.solve(c);
+            self.stats.dense_iterations += u64::from(info.iterations);
+            dense_iterations = info.iterations;
+            if info.status == IpmStatus::Optimal {
+                self.stats.dense_solved += 1;
+                self.stats.solved += 1;
+                let d = Self::step_data(state, u_prev, reference);
+                c.decode(&self.pred, &d, fast.z(), &mut self.work);
+                #[cfg(test)]
+                dense_tests::record(fast);
+                // The dense path runs no clock (pure core): the driver times step().
+                return self.accept_plan(
+                    SolveOutcome::Solved,
+                    u_prev,
+                    info.iterations,
+                    Duration::ZERO,
+                );
+            }
+            self.stats.dense_fallbacks += 1;
+            // counted always, logged at 1, 2, 4, 8, … so a persistent fault cannot flood
+            if self.stats.dense_fallbacks.is_power_of_two() {
+                warn!(
+                    status = ?info.status,
+                    iterations = info.iterations,
+                    fallbacks = self.stats.dense_fallbacks,
+                    "dense QP path not optimal; re-solving with Clarabel"
+                );
+            }
+        }
         let (status, iterations, solver_time) = match self.solve() {
-            Ok(r) => r,
-            Err(f) => return self.failure_output(f, u_prev, 0, Duration::ZERO),
+            Ok((st, it, t)) => (st, it + dense_iterations, t),
+            Err(f) => return self.failure_output(f, u_prev, dense_iterations, Duration::ZERO),
         };
         if let Some(f) = failure_of(status) {
             return self.failure_output(f, u_prev, iterations, solver_time);
@@ -459,10 +553,6 @@ impl Controller for LtvMpc {
         let d = Self::step_data(state, u_prev, reference);
         self.qp
             .decode(&self.pred, &d, &solver.solution.x, &mut self.work);
-        std::mem::swap(&mut self.plan, &mut self.work);
-        self.plan_valid = true;
-        self.plan_age = 0;
-        self.consecutive_failures = 0;
         let outcome = if status == SolverStatus::Solved {
             self.stats.solved += 1;
             SolveOutcome::Solved
@@ -470,25 +560,13 @@ impl Controller for LtvMpc {
             self.stats.reduced_accuracy += 1;
             SolveOutcome::ReducedAccuracy
         };
-        let u0 = self.plan.inputs[0];
-        // The solver meets the bounds to ~1e-9; clamping makes them exact.
-        let command = WheelSpeeds::new(
-            self.limits.clamp(u0.left_rad_s, u_prev.left_rad_s),
-            self.limits.clamp(u0.right_rad_s, u_prev.right_rad_s),
-        );
-        self.last_command = Some(command);
-        ControlOutput {
-            command,
-            outcome,
-            iterations,
-            solver_time,
-            slack: self.plan.slack_m,
-            consecutive_failures: 0,
-            predicted: self.plan.predicted.clone(),
-        }
+        self.accept_plan(outcome, u_prev, iterations, solver_time)
     }
 
     fn reset(&mut self) {
+        if let Some(f) = self.fast.as_mut() {
+            f.invalidate_warm();
+        }
         self.plan_valid = false;
         self.plan_age = 0;
         self.consecutive_failures = 0;
@@ -529,3 +607,7 @@ impl LtvMpc {
 #[cfg(test)]
 #[path = "mpc_tests.rs"]
 mod tests;
+
+#[cfg(test)]
+#[path = "mpc_dense_tests.rs"]
+mod dense_tests;

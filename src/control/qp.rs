@@ -261,6 +261,16 @@ impl CondensedQp {
         s
     }
 
+    /// Patterns of P (upper triangle) and A, the row layout and Nc (for the dense path).
+    pub fn layout(&self) -> (&Pattern<()>, &Pattern<CondSrc>, IneqRows, usize) {
+        (&self.p_pat, &self.a_pat, self.rows, self.prm.nc)
+    }
+
+    /// The assembled data (P upper-triangle and A nonzeros in CSC order, q, b).
+    pub fn buffers(&self) -> (&[f64], &[f64], &[f64], &[f64]) {
+        (&self.p_nz, &self.q, &self.a_nz, &self.b)
+    }
+
     pub fn cones(&self) -> Vec<SupportedConeT<f64>> {
         vec![SupportedConeT::NonnegativeConeT(self.rows.count)]
     }

@@ -12,30 +12,41 @@ use super::LtvMpc;
 pub(crate) fn exact_solution(m: &LtvMpc) -> Vec<f64> {
     let (p, q, a, b, n_eq) = m.dense_qp();
     let (_, z, s) = m.last_solution().unwrap();
+    exact_from(&p, &q, &a, &b, n_eq, &z, &s)
+}
+
+/// [`exact_solution`] for any QP in the same layout, given a solver's multipliers `z` and
+/// slacks `s` (the active set is where z_i > s_i).
+pub(crate) fn exact_from(
+    p: &DMatrix<f64>,
+    q: &[f64],
+    a: &DMatrix<f64>,
+    b: &[f64],
+    n_eq: usize,
+    z: &[f64],
+    s: &[f64],
+) -> Vec<f64> {
     let n = p.nrows();
-    let active: Vec<usize> = (0..a.nrows())
+    let mut active: Vec<usize> = (0..a.nrows())
         .filter(|&i| i < n_eq || z[i] > s[i])
         .collect();
-    let na = active.len();
-    let mut k = DMatrix::zeros(n + na, n + na);
-    let mut rhs = DVector::zeros(n + na);
-    k.view_mut((0, 0), (n, n)).copy_from(&p);
-    for (r, &i) in active.iter().enumerate() {
-        for c in 0..n {
-            k[(n + r, c)] = a[(i, c)];
-            k[(c, n + r)] = a[(i, c)];
+    // A weakly active row (z_i and s_i both tiny) can be misclassified; rows the polished
+    // point violates join the active set (a few rounds at most).
+    let mut round = 0;
+    let (sol, x, ax) = loop {
+        let (sol, x) = polish(p, q, a, b, &active);
+        let ax = a * &x;
+        let violated: Vec<usize> = (n_eq..a.nrows())
+            .filter(|&i| ax[i] > b[i] + 1e-9 && !active.contains(&i))
+            .collect();
+        round += 1;
+        if violated.is_empty() || round > 5 {
+            break (sol, x, ax);
         }
-        rhs[n + r] = b[i];
-    }
-    for c in 0..n {
-        rhs[c] = -q[c];
-    }
-    let sol = match k.clone().lu().solve(&rhs) {
-        Some(v) if v.iter().all(|x| x.is_finite()) && (&k * &v - &rhs).norm() < 1e-10 => v,
-        _ => k.svd(true, true).solve(&rhs, 1e-14).unwrap(),
+        active.extend(violated);
+        active.sort_unstable();
     };
-    let x = DVector::from_iterator(n, sol.rows(0, n).iter().copied());
-    let ax = &a * &x;
+    let na = active.len();
     for i in 0..a.nrows() {
         if i < n_eq {
             assert!(
@@ -52,7 +63,7 @@ pub(crate) fn exact_solution(m: &LtvMpc) -> Vec<f64> {
         }
     }
     let lmin = p.clone().symmetric_eigen().eigenvalues.min();
-    let g = -(&p * &x + DVector::from_column_slice(&q));
+    let g = -(p * &x + DVector::from_column_slice(q));
     let kkt_ok = active
         .iter()
         .enumerate()
@@ -92,6 +103,38 @@ pub(crate) fn exact_solution(m: &LtvMpc) -> Vec<f64> {
         "reference not certified: |r| = {resid:e}, lambda_min = {lmin}"
     );
     x.iter().copied().collect()
+}
+
+/// Equality-constrained solve of the QP with the `active` rows as equalities: (full KKT
+/// solution, primal part).
+fn polish(
+    p: &DMatrix<f64>,
+    q: &[f64],
+    a: &DMatrix<f64>,
+    b: &[f64],
+    active: &[usize],
+) -> (DVector<f64>, DVector<f64>) {
+    let n = p.nrows();
+    let na = active.len();
+    let mut k = DMatrix::zeros(n + na, n + na);
+    let mut rhs = DVector::zeros(n + na);
+    k.view_mut((0, 0), (n, n)).copy_from(p);
+    for (r, &i) in active.iter().enumerate() {
+        for c in 0..n {
+            k[(n + r, c)] = a[(i, c)];
+            k[(c, n + r)] = a[(i, c)];
+        }
+        rhs[n + r] = b[i];
+    }
+    for c in 0..n {
+        rhs[c] = -q[c];
+    }
+    let sol = match k.clone().lu().solve(&rhs) {
+        Some(v) if v.iter().all(|x| x.is_finite()) && (&k * &v - &rhs).norm() < 1e-10 => v,
+        _ => k.svd(true, true).solve(&rhs, 1e-14).unwrap(),
+    };
+    let x = DVector::from_iterator(n, sol.rows(0, n).iter().copied());
+    (sol, x)
 }
 
 /// Lawson–Hanson non-negative least squares: min ‖Gλ − h‖ subject to λ ≥ 0 (iteration
@@ -147,4 +190,54 @@ fn nnls(g: &DMatrix<f64>, h: &DVector<f64>) -> DVector<f64> {
         }
     }
     lam
+}
+
+/// Clarabel on a dense QP min ½zᵀPz + qᵀz s.t. Az ≤ b at tightened tolerances (the
+/// cross-check reference): feasibility and gaps 1e-12, iterative refinement on.
+/// Returns (status, z).
+pub(crate) fn clarabel_tight(
+    p: &DMatrix<f64>,
+    q: &[f64],
+    a: &DMatrix<f64>,
+    b: &[f64],
+) -> (clarabel::solver::SolverStatus, Vec<f64>) {
+    use clarabel::algebra::CscMatrix;
+    use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SupportedConeT};
+    let pu = DMatrix::from_fn(
+        p.nrows(),
+        p.ncols(),
+        |r, c| if r <= c { p[(r, c)] } else { 0.0 },
+    );
+    let to_csc = |d: &DMatrix<f64>| {
+        let (m, n) = d.shape();
+        let mut colptr = vec![0usize];
+        let (mut rowval, mut nz) = (Vec::new(), Vec::new());
+        for c in 0..n {
+            for r in 0..m {
+                if d[(r, c)] != 0.0 {
+                    rowval.push(r);
+                    nz.push(d[(r, c)]);
+                }
+            }
+            colptr.push(rowval.len());
+        }
+        CscMatrix::new(m, n, colptr, rowval, nz)
+    };
+    let settings = DefaultSettings {
+        verbose: false,
+        max_iter: 200,
+        tol_gap_abs: 1e-12,
+        tol_gap_rel: 1e-14,
+        tol_feas: 1e-12,
+        tol_ktratio: 1e-10,
+        equilibrate_enable: true,
+        iterative_refinement_enable: true,
+        presolve_enable: false,
+        ..DefaultSettings::default()
+    };
+    let cones = [SupportedConeT::NonnegativeConeT(a.nrows())];
+    let mut s = DefaultSolver::new(&to_csc(&pu), q, &to_csc(a), b, &cones, settings)
+        .expect("clarabel setup");
+    s.solve();
+    (s.info.status, s.solution.x.clone())
 }
