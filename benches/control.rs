@@ -1,13 +1,15 @@
-//! Criterion benches of one LTV-MPC step (linearise + assemble + Clarabel solve) in closed
+//! Criterion benches of one LTV-MPC step (linearise + assemble + QP solve) in closed
 //! loop on DESIGN §5 Case 1 (34 m lane, 180° turn of radius 10 m, lane back, 1 m/s), per
-//! horizon and QP form. T = 1 s at (10,5), T = 0.1 s at (20,10) and (40,20). Limits as
-//! the Python peers: |ω| ≤ 5 rad/s, |Δω| ≤ 0.5 rad/s per step.
+//! horizon, QP form and solver (Clarabel; the dense fast path with its warm starts).
+//! T = 1 s at (10,5), T = 0.1 s at (20,10), (40,20) and (80,40). Limits as the Python
+//! peers: |ω| ≤ 5 rad/s, |Δω| ≤ 0.5 rad/s per step.
 
 use std::hint::black_box;
 use std::time::Duration;
 
+use benthic::control::dense::WarmStart;
 use benthic::control::refgen::EulerReference;
-use benthic::control::{Controller, InputLimits, LtvMpc, MpcConfig, QpForm};
+use benthic::control::{Controller, InputLimits, LtvMpc, MpcConfig, QpForm, QpSolver};
 use benthic::model::{Pose, VehicleParams, WheelSpeeds};
 use criterion::{Criterion, criterion_group, criterion_main};
 
@@ -25,18 +27,12 @@ struct Loop {
 }
 
 impl Loop {
-    fn new(np: usize, nc: usize, dt_s: f64, form: QpForm, corridor_points: usize) -> Self {
+    fn new(cfg: &MpcConfig, dt_s: f64) -> Self {
         let v = VehicleParams::default();
-        let cfg = MpcConfig {
-            np,
-            nc,
-            qp_form: form,
-            corridor_points,
-            ..MpcConfig::default()
-        };
+        let np = cfg.np;
         // the peers' limits: |ω| ≤ 5 rad/s, |Δω| ≤ 0.5 rad/s per step at any T
         let limits = InputLimits::symmetric(5.0, 0.5, 1.0);
-        let mpc = LtvMpc::new(v, &cfg, limits, Duration::from_secs_f64(dt_s)).expect("config");
+        let mpc = LtvMpc::new(v, cfg, limits, Duration::from_secs_f64(dt_s)).expect("config");
         let r = EulerReference::case1(&v, 1.0, dt_s, 2.0 * np as f64 * dt_s);
         let mut l = Self {
             mpc,
@@ -80,21 +76,48 @@ impl Loop {
 
 fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
     let mut g = c.benchmark_group(format!("mpc_step/({np},{nc})"));
-    let variants: Vec<(String, QpForm, usize)> = vec![
-        ("condensed_lean3".into(), QpForm::Condensed, 3),
-        ("condensed_lean5".into(), QpForm::Condensed, 5),
-        ("condensed_full".into(), QpForm::Condensed, np - 1),
-        ("sparse_lean3".into(), QpForm::Sparse, 3),
-        ("sparse_full".into(), QpForm::Sparse, np - 1),
-        ("no_corridor".into(), QpForm::Auto, 0),
+    let base = MpcConfig {
+        np,
+        nc,
+        qp_solver: QpSolver::Clarabel,
+        ..MpcConfig::default()
+    };
+    let clarabel = |form, corridor_points| MpcConfig {
+        qp_form: form,
+        corridor_points,
+        ..base.clone()
+    };
+    let dense = |warm| MpcConfig {
+        qp_solver: QpSolver::Dense,
+        dense_warm_start: warm,
+        ..base.clone()
+    };
+    let mut variants: Vec<(&str, MpcConfig)> = vec![
+        ("condensed_lean3", clarabel(QpForm::Condensed, 3)),
+        ("condensed_lean5", clarabel(QpForm::Condensed, 5)),
+        ("condensed_full", clarabel(QpForm::Condensed, np - 1)),
+        ("sparse_lean3", clarabel(QpForm::Sparse, 3)),
+        ("sparse_full", clarabel(QpForm::Sparse, np - 1)),
+        ("no_corridor", clarabel(QpForm::Auto, 0)),
+        ("auto_default", clarabel(QpForm::Auto, base.corridor_points)),
+        ("dense_warm", dense(WarmStart::PrimalDual)),
+        ("dense_primal_warm", dense(WarmStart::Primal)),
+        ("dense_cold", dense(WarmStart::Cold)),
         (
-            "auto_default".into(),
-            QpForm::Auto,
-            MpcConfig::default().corridor_points,
+            "dense_full",
+            MpcConfig {
+                corridor_points: np - 1,
+                ..dense(WarmStart::PrimalDual)
+            },
         ),
     ];
-    for (name, form, pts) in variants {
-        let mut l = Loop::new(np, nc, dt_s, form, pts);
+    if np > 40 {
+        // the full-corridor and lean-5 Clarabel variants add nothing new at this size
+        variants
+            .retain(|(n, _)| !matches!(*n, "condensed_lean5" | "condensed_full" | "sparse_full"));
+    }
+    for (name, cfg) in variants {
+        let mut l = Loop::new(&cfg, dt_s);
         // one pass for the iteration statistics
         let n = l.r.len() - np - 1;
         let (mut it, mut t) = (0u64, Duration::ZERO);
@@ -103,10 +126,13 @@ fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
             it += i as u64;
             t += s;
         }
+        let st = l.mpc.stats();
         eprintln!(
-            "({np},{nc}) {name}: {:.1} iterations, Clarabel {:.1} µs per step (mean of {n})",
+            "({np},{nc}) {name}: {:.1} iterations, Clarabel {:.1} µs per step (mean of {n}), {} dense solves, {} re-solved by Clarabel",
             it as f64 / n as f64,
-            t.as_secs_f64() * 1e6 / n as f64
+            t.as_secs_f64() * 1e6 / n as f64,
+            st.dense_solved,
+            st.dense_fallbacks
         );
         l.restart();
         g.bench_function(name, |b| b.iter(|| black_box(l.cycle())));
@@ -118,6 +144,7 @@ fn mpc_step(c: &mut Criterion) {
     bench_horizon(c, 10, 5, 1.0);
     bench_horizon(c, 20, 10, 0.1);
     bench_horizon(c, 40, 20, 0.1);
+    bench_horizon(c, 80, 40, 0.1);
 }
 
 criterion_group!(benches, mpc_step);

@@ -1,19 +1,26 @@
-//! Criterion benches of one NMPC and NMPC-RTI step (every SQP iteration: rollout,
-//! linearisation, QP assembly, Clarabel solve, line search) in closed loop on DESIGN §5
-//! Case 1, per horizon and shooting form, with the LTV-MPC (Auto form) in the same run as
-//! the yardstick. T = 1 s at (10,5), T = 0.1 s at (20,10), (40,20) and (80,40).
+//! Criterion benches of one step of every controller in closed loop on DESIGN §5 Case 1,
+//! per horizon: the LTV-MPC on Clarabel (Auto form) and on the dense fast path, MPC+KF and
+//! MPC+AKF (a pose-filter cycle — odometry prediction, INS heading and position update
+//! with seeded noise — plus the MPC step on the estimate), NMPC and NMPC-RTI (every SQP
+//! iteration: rollout, linearisation, QP assembly, Clarabel solve, line search) in both
+//! shooting forms. T = 1 s at (10,5), T = 0.1 s at (20,10), (40,20) and (80,40).
 //!
-//! `cargo bench --bench nmpc` (all) or e.g. `cargo bench --bench nmpc -- "(10,5)"`.
+//! `cargo bench --bench nmpc` (all) or e.g. `cargo bench --bench nmpc -- "(10,5)"`;
+//! docs/performance.md and `scripts/perf-plot.sh` read the `controller_step` group.
 
 use std::hint::black_box;
 use std::time::Duration;
 
 use benthic::control::refgen::EulerReference;
 use benthic::control::{
-    Controller, InputLimits, LtvMpc, MpcConfig, Nmpc, NmpcConfig, NmpcRti, Shooting,
+    Controller, InputLimits, LtvMpc, MpcConfig, Nmpc, NmpcConfig, NmpcRti, QpSolver, Shooting,
 };
+use benthic::estimate::{EstimatorConfig, EstimatorKind, PoseFilter, PositionSource};
 use benthic::model::{Pose, VehicleParams, WheelSpeeds};
 use criterion::{Criterion, criterion_group, criterion_main};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 
 /// Closed loop: the controller drives an Euler plant whose wheels are 3 % small, from an
 /// offset of 0.5 m; at the end of the route it restarts.
@@ -42,8 +49,48 @@ impl Ctrl {
     }
 }
 
+/// The pose filter of MPC+KF / MPC+AKF with its simulated sensors (INS heading σ 0.01 rad,
+/// position σ 0.1 m, one fix of each per control cycle).
+struct Filtered {
+    filter: PoseFilter,
+    kind: EstimatorKind,
+    rng: ChaCha8Rng,
+    noise: Normal<f64>,
+    t: Duration,
+}
+
+impl Filtered {
+    fn new(kind: EstimatorKind, x: Pose) -> Self {
+        Self {
+            filter: PoseFilter::new(kind, &EstimatorConfig::default(), x, None, Duration::ZERO)
+                .expect("valid defaults"),
+            kind,
+            rng: ChaCha8Rng::seed_from_u64(7),
+            noise: Normal::new(0.0, 1.0).expect("unit normal"),
+            t: Duration::ZERO,
+        }
+    }
+
+    /// One estimator cycle: predict over the period with the applied wheel speeds, then
+    /// fuse this cycle's heading and position fixes of the true pose.
+    fn estimate(&mut self, v: &VehicleParams, u: WheelSpeeds, truth: Pose, dt: Duration) -> Pose {
+        self.t += dt;
+        self.filter.predict_to(self.t, v.body_rates(u));
+        let n = |s: &mut Self, sd: f64| sd * s.noise.sample(&mut s.rng);
+        let h = truth.heading_rad + n(self, 0.01);
+        let _ = self.filter.update_heading(self.t, h, 0.01);
+        let (x, y) = (truth.x_m + n(self, 0.1), truth.y_m + n(self, 0.1));
+        let _ = self
+            .filter
+            .update_position(PositionSource::Ins, self.t, x, y, 0.1);
+        self.filter.pose()
+    }
+}
+
 struct Loop {
     ctrl: Ctrl,
+    filter: Option<Filtered>,
+    vehicle: VehicleParams,
     r: EulerReference,
     plant: VehicleParams,
     np: usize,
@@ -57,15 +104,20 @@ struct Loop {
 enum Kind {
     Nmpc(Shooting),
     Rti(Shooting),
-    Ltv,
+    Ltv(QpSolver, Option<EstimatorKind>),
 }
 
 impl Loop {
     fn new(np: usize, nc: usize, dt_s: f64, kind: Kind) -> Self {
         let v = VehicleParams::default();
+        let qp_solver = match kind {
+            Kind::Ltv(s, _) => s,
+            _ => QpSolver::Clarabel,
+        };
         let cfg = MpcConfig {
             np,
             nc,
+            qp_solver,
             ..MpcConfig::default()
         };
         let limits = InputLimits::symmetric(5.0, 0.5, dt_s);
@@ -81,11 +133,17 @@ impl Loop {
             Kind::Rti(s) => {
                 Ctrl::Rti(NmpcRti::new(v, &cfg, &nm(s), limits, period).expect("config"))
             }
-            Kind::Ltv => Ctrl::Ltv(LtvMpc::new(v, &cfg, limits, period).expect("config")),
+            Kind::Ltv(..) => Ctrl::Ltv(LtvMpc::new(v, &cfg, limits, period).expect("config")),
+        };
+        let filter = match kind {
+            Kind::Ltv(_, Some(k)) => Some(Filtered::new(k, Pose::default())),
+            _ => None,
         };
         let r = EulerReference::case1(&v, 1.0, dt_s, 2.0 * np as f64 * dt_s);
         let mut l = Self {
             ctrl,
+            filter,
+            vehicle: v,
             plant: VehicleParams {
                 wheel_radius_m: 0.3 * 0.97,
                 ..v
@@ -106,6 +164,9 @@ impl Loop {
         self.x = Pose::new(-0.2, 0.5, 0.05);
         self.u = self.r.inputs_ext[0];
         self.ctrl.get().reset();
+        if let Some(f) = &mut self.filter {
+            *f = Filtered::new(f.kind, self.x);
+        }
     }
 
     /// One control cycle; returns (Clarabel iterations, solution applied).
@@ -117,7 +178,12 @@ impl Loop {
             self.restart();
             return (0, false);
         };
-        let out = self.ctrl.get().step(&self.x, self.u, &w);
+        let period = Duration::from_secs_f64(self.dt_s);
+        let state = match &mut self.filter {
+            Some(f) => f.estimate(&self.vehicle, self.u, self.x, period),
+            None => self.x,
+        };
+        let out = self.ctrl.get().step(&state, self.u, &w);
         self.u = out.command;
         self.x = self.plant.euler_step(self.x, self.u, self.dt_s);
         self.k += 1;
@@ -126,7 +192,7 @@ impl Loop {
 }
 
 fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
-    let mut g = c.benchmark_group(format!("nmpc_step/({np},{nc})"));
+    let mut g = c.benchmark_group(format!("controller_step/({np},{nc})"));
     g.sample_size(20);
     g.warm_up_time(Duration::from_secs(1));
     g.measurement_time(Duration::from_secs(4));
@@ -135,7 +201,19 @@ fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
         ("nmpc_multiple", Kind::Nmpc(Shooting::Multiple)),
         ("rti_single", Kind::Rti(Shooting::Single)),
         ("rti_multiple", Kind::Rti(Shooting::Multiple)),
-        ("ltv_mpc_auto", Kind::Ltv),
+        ("mpc_clarabel", Kind::Ltv(QpSolver::Clarabel, None)),
+        ("mpc_dense", Kind::Ltv(QpSolver::Dense, None)),
+        (
+            "mpc_kf",
+            Kind::Ltv(MpcConfig::default().qp_solver, Some(EstimatorKind::Kalman)),
+        ),
+        (
+            "mpc_akf",
+            Kind::Ltv(
+                MpcConfig::default().qp_solver,
+                Some(EstimatorKind::Adaptive),
+            ),
+        ),
     ];
     for (name, kind) in variants {
         let mut l = Loop::new(np, nc, dt_s, kind);
@@ -161,12 +239,12 @@ fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
     g.finish();
 }
 
-fn nmpc_step(c: &mut Criterion) {
+fn controller_step(c: &mut Criterion) {
     bench_horizon(c, 10, 5, 1.0);
     bench_horizon(c, 20, 10, 0.1);
     bench_horizon(c, 40, 20, 0.1);
     bench_horizon(c, 80, 40, 0.1);
 }
 
-criterion_group!(benches, nmpc_step);
+criterion_group!(benches, controller_step);
 criterion_main!(benches);

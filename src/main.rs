@@ -153,6 +153,10 @@ struct SimArgs {
     /// mpc | mpc-kf | mpc-akf | nmpc | nmpc-rti | paper (the first three) | all
     #[arg(long, default_value = "all")]
     controller: String,
+    /// QP solver of the LTV-MPC rows: clarabel | dense (the fast path, Clarabel as fallback).
+    /// Default: the scenario's `[mpc] qp_solver`.
+    #[arg(long)]
+    qp: Option<String>,
     /// Run only without the wheel-speed correction (default: with and without).
     #[arg(long, conflicts_with = "correction_only")]
     no_correction: bool,
@@ -455,6 +459,17 @@ fn sim(args: SimArgs) -> Result<()> {
     let mut scenario = load_scenario(&args.scenario)?;
     if let Some(seed) = args.seed {
         scenario.seed = seed;
+    }
+    if let Some(qp) = &args.qp {
+        scenario.mpc.qp_solver = match qp.as_str() {
+            "clarabel" => benthic::control::QpSolver::Clarabel,
+            "dense" => benthic::control::QpSolver::Dense,
+            other => bail!("unknown --qp {other:?}; allowed: clarabel, dense"),
+        };
+        scenario
+            .mpc
+            .validate()
+            .with_context(|| format!("--qp {qp} with scenario {}", scenario.name))?;
     }
     let calibration = load_calibration(args.calibration.as_ref())?;
     let controllers: Vec<ControllerChoice> = match args.controller.as_str() {

@@ -112,7 +112,7 @@ pub struct LtvMpc {
     settings: DefaultSettings<f64>,
     solver: Option<DefaultSolver<f64>>,
     /// The dense fast path (condensed form, `qp_solver = dense`); Clarabel is the fallback.
-    fast: Option<FastPath>,
+    fast: Option<Box<FastPath>>,
     plan: Plan,
     work: Plan,
     plan_valid: bool,
@@ -187,13 +187,18 @@ impl LtvMpc {
             QpForm::Sparse => (Qp::Sparse(SparseQp::new(prm, &steps)), None),
             _ => {
                 let c = CondensedQp::new(prm, &steps);
-                let fast = (cfg.qp_solver == QpSolver::Dense).then(|| {
+                let fast = if cfg.qp_solver == QpSolver::Dense {
                     let st = IpmSettings {
                         max_iter: cfg.max_iter,
                         ..IpmSettings::default()
                     };
-                    FastPath::new(&c, st, cfg.dense_warm_start)
-                });
+                    Some(Box::new(
+                        FastPath::new(&c, st, cfg.dense_warm_start)
+                            .map_err(|reason| ControlError::Setup { reason })?,
+                    ))
+                } else {
+                    None
+                };
                 (Qp::Condensed(c), fast)
             }
         };

@@ -5,7 +5,7 @@
 use std::cell::RefCell;
 
 use super::*;
-use crate::control::dense::{FastPath, WarmStart};
+use crate::control::dense::{Constraints, FastPath, WarmStart};
 use crate::control::refgen::EulerReference;
 use crate::control::testref::{clarabel_tight, exact_from};
 use nalgebra::DMatrix;
@@ -342,6 +342,34 @@ fn non_optimal_dense_solves_fall_back_to_clarabel_and_are_counted() {
     let o3 = m3.step(&s, w.inputs[0], &w);
     assert!((o3.command.left_rad_s - out.command.left_rad_s).abs() < 1e-6);
     assert!((o3.command.right_rad_s - out.command.right_rad_s).abs() < 1e-6);
+}
+
+/// The structured constraint operator reproduces the assembled A on real steps (lean and
+/// full corridor, both horizons).
+#[test]
+fn structured_rows_match_the_assembled_constraints() {
+    let v = vehicle();
+    for (np, nc, points) in [(10, 5, 3), (10, 5, 9), (20, 10, 3), (7, 7, 6), (3, 1, 1)] {
+        let r = EulerReference::case1(&v, 1.0, 1.0, 30.0);
+        let c = MpcConfig {
+            corridor_points: points,
+            ..cfg(np, nc, WarmStart::Cold)
+        };
+        let mut m = mpc(&c, 1.0);
+        for k in [0, 30, 38, 50] {
+            let w = r.window(k, np).unwrap();
+            let p = w.poses[0];
+            let s = Pose::new(p.x_m + 0.2, p.y_m - 0.5, p.heading_rad + 0.1);
+            assert!(m.step(&s, w.inputs[0], &w).outcome.is_solution());
+            let Qp::Condensed(cq) = &m.qp else {
+                panic!("condensed")
+            };
+            let err = m.fast.as_ref().unwrap().structure_error(cq);
+            assert_eq!(err, 0.0, "({np},{nc}) points {points} k {k}");
+            let (_, corr) = cq.corridor();
+            assert!(corr.iter().any(|v| *v != 0.0));
+        }
+    }
 }
 
 #[test]

@@ -266,6 +266,11 @@ impl CondensedQp {
         (&self.p_pat, &self.a_pat, self.rows, self.prm.nc)
     }
 
+    /// Corridor steps and coefficients n_jᵀΘ_xy(j, i), row-major (point, ΔŨ column).
+    pub fn corridor(&self) -> (&[usize], &[f64]) {
+        (&self.steps, &self.corr)
+    }
+
     /// The assembled data (P upper-triangle and A nonzeros in CSC order, q, b).
     pub fn buffers(&self) -> (&[f64], &[f64], &[f64], &[f64]) {
         (&self.p_nz, &self.q, &self.a_nz, &self.b)

@@ -5,8 +5,8 @@
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
-use super::ipm::{DenseIpm, DenseQp, IpmInfo, IpmSettings, IpmStatus, Start};
-use super::rows::RowMatrix;
+use super::ipm::{Constraints, DenseIpm, DenseQp, IpmInfo, IpmSettings, IpmStatus, Start};
+use super::structured::CondensedRows;
 use crate::control::qp::{CondensedQp, IneqRows};
 
 /// Starting point of each dense solve. Measured in closed loop on Case 1 (mean dense
@@ -28,12 +28,10 @@ pub enum WarmStart {
 
 #[derive(Debug, Clone)]
 pub(crate) struct FastPath {
-    qp: DenseQp,
+    qp: DenseQp<CondensedRows>,
     ipm: DenseIpm,
     /// Dense (row, col) of each stored entry of P's upper triangle (CSC order).
     p_pos: Vec<(usize, usize)>,
-    /// Position in `qp.a.val` of each CSC entry of A.
-    a_slot: Vec<usize>,
     rows: IneqRows,
     nc: usize,
     mode: WarmStart,
@@ -43,7 +41,9 @@ pub(crate) struct FastPath {
 }
 
 impl FastPath {
-    pub fn new(cqp: &CondensedQp, settings: IpmSettings, mode: WarmStart) -> Self {
+    /// Fails when the structured constraint operator does not reproduce the condensed QP's
+    /// A (a layout change in `qp.rs` not carried over to `structured.rs`).
+    pub fn new(cqp: &CondensedQp, settings: IpmSettings, mode: WarmStart) -> Result<Self, String> {
         let (p_pat, a_pat, rows, nc) = cqp.layout();
         let n = p_pat.n;
         let mut p_pos = Vec::with_capacity(p_pat.nnz());
@@ -52,26 +52,51 @@ impl FastPath {
                 p_pos.push((p_pat.rowval[k], c));
             }
         }
-        let mut entries = Vec::with_capacity(a_pat.nnz());
-        for c in 0..a_pat.n {
-            for k in a_pat.colptr[c]..a_pat.colptr[c + 1] {
-                entries.push((a_pat.rowval[k], c));
-            }
+        let (steps, _) = cqp.corridor();
+        let lens: Vec<usize> = steps.iter().map(|&j| 2 * j.min(nc)).collect();
+        let a = CondensedRows::new(nc, rows, &lens);
+        let m = a.nrows();
+        if m != a_pat.m || a.ncols() != a_pat.n {
+            return Err(format!(
+                "structured A is {m}×{}, the condensed QP's {}×{}",
+                a.ncols(),
+                a_pat.m,
+                a_pat.n
+            ));
         }
-        let (a, a_slot) = RowMatrix::from_entries(a_pat.m, a_pat.n, &entries);
-        let m = a_pat.m;
-        Self {
+        let s = Self {
             qp: DenseQp::new(a),
             ipm: DenseIpm::new(n, m, settings),
             p_pos,
-            a_slot,
             rows,
             nc,
             mode,
             warm_z: DVector::zeros(n),
             warm_l: DVector::zeros(m),
             warm_valid: false,
+        };
+        let err = s.structure_error(cqp);
+        if err > 0.0 {
+            return Err(format!(
+                "structured A differs from the condensed QP's by {err:e}"
+            ));
         }
+        Ok(s)
+    }
+
+    /// max |A_structured − A_condensed| after loading `cqp`'s corridor coefficients.
+    pub fn structure_error(&self, cqp: &CondensedQp) -> f64 {
+        let (_, a_pat, _, _) = cqp.layout();
+        let (_, _, a_nz, _) = cqp.buffers();
+        let mut a = self.qp.a.clone();
+        a.set_corridor(cqp.corridor().1);
+        let mut reference = nalgebra::DMatrix::zeros(a_pat.m, a_pat.n);
+        for c in 0..a_pat.n {
+            for k in a_pat.colptr[c]..a_pat.colptr[c + 1] {
+                reference[(a_pat.rowval[k], c)] = a_nz[k];
+            }
+        }
+        (a.to_dense() - reference).amax()
     }
 
     /// Forgets the warm start (after a reset or a cycle the fast path did not solve).
@@ -90,7 +115,7 @@ impl FastPath {
     }
 
     #[cfg(test)]
-    pub fn qp(&self) -> &DenseQp {
+    pub fn qp(&self) -> &DenseQp<CondensedRows> {
         &self.qp
     }
 
@@ -101,15 +126,13 @@ impl FastPath {
 
     /// Loads the assembled condensed QP and solves it.
     pub fn solve(&mut self, cqp: &CondensedQp) -> IpmInfo {
-        let (p_nz, q, a_nz, b) = cqp.buffers();
+        let (p_nz, q, _, b) = cqp.buffers();
         for (&(r, c), &v) in self.p_pos.iter().zip(p_nz) {
             self.qp.p[(r, c)] = v;
             self.qp.p[(c, r)] = v;
         }
         self.qp.q.as_mut_slice().copy_from_slice(q);
-        for (&slot, &v) in self.a_slot.iter().zip(a_nz) {
-            self.qp.a.val[slot] = v;
-        }
+        self.qp.a.set_corridor(cqp.corridor().1);
         self.qp.b.as_mut_slice().copy_from_slice(b);
         let start = match (self.mode, self.warm_valid) {
             (WarmStart::Cold, _) | (_, false) => Start::Cold,

@@ -12,19 +12,62 @@ use nalgebra::{DMatrix, DVector};
 
 use super::rows::{RowMatrix, cholesky_in_place, cholesky_solve};
 
+/// The constraint matrix A as the solver uses it: products and the weighted Gram update.
+pub trait Constraints {
+    fn nrows(&self) -> usize;
+    fn ncols(&self) -> usize;
+    /// out = A x.
+    fn mul(&self, x: &DVector<f64>, out: &mut DVector<f64>);
+    /// out = Aᵀ y.
+    fn tr_mul(&self, y: &DVector<f64>, out: &mut DVector<f64>);
+    /// Adds Σ w_r a_r a_rᵀ to the lower triangle of `k`.
+    fn add_gram_lower(&self, w: &DVector<f64>, k: &mut DMatrix<f64>);
+    /// max |entry| (at least 1 for structural ±1 rows).
+    fn max_abs(&self) -> f64;
+    fn is_finite(&self) -> bool;
+    fn to_dense(&self) -> DMatrix<f64>;
+}
+
+impl Constraints for RowMatrix {
+    fn nrows(&self) -> usize {
+        RowMatrix::nrows(self)
+    }
+    fn ncols(&self) -> usize {
+        RowMatrix::ncols(self)
+    }
+    fn mul(&self, x: &DVector<f64>, out: &mut DVector<f64>) {
+        RowMatrix::mul(self, x, out)
+    }
+    fn tr_mul(&self, y: &DVector<f64>, out: &mut DVector<f64>) {
+        RowMatrix::tr_mul(self, y, out)
+    }
+    fn add_gram_lower(&self, w: &DVector<f64>, k: &mut DMatrix<f64>) {
+        RowMatrix::add_gram_lower(self, w, k)
+    }
+    fn max_abs(&self) -> f64 {
+        RowMatrix::max_abs(self)
+    }
+    fn is_finite(&self) -> bool {
+        self.val.iter().all(|v| v.is_finite())
+    }
+    fn to_dense(&self) -> DMatrix<f64> {
+        RowMatrix::to_dense(self)
+    }
+}
+
 /// The problem data, in the solver's layout.
 #[derive(Debug, Clone, PartialEq)]
-pub struct DenseQp {
+pub struct DenseQp<C = RowMatrix> {
     /// Symmetric positive definite Hessian, both triangles stored.
     pub p: DMatrix<f64>,
     pub q: DVector<f64>,
-    pub a: RowMatrix,
+    pub a: C,
     pub b: DVector<f64>,
 }
 
-impl DenseQp {
+impl<C: Constraints> DenseQp<C> {
     /// Zero data of the given pattern.
-    pub fn new(a: RowMatrix) -> Self {
+    pub fn new(a: C) -> Self {
         let (m, n) = (a.nrows(), a.ncols());
         Self {
             p: DMatrix::zeros(n, n),
@@ -45,7 +88,7 @@ impl DenseQp {
     fn is_finite(&self) -> bool {
         self.p.iter().all(|v| v.is_finite())
             && self.q.iter().all(|v| v.is_finite())
-            && self.a.val.iter().all(|v| v.is_finite())
+            && self.a.is_finite()
             && self.b.iter().all(|v| v.is_finite())
     }
 }
@@ -75,6 +118,9 @@ pub struct IpmSettings {
     /// the unreduced residual is at rounding level). 3 keeps degenerate random QPs from
     /// stalling at a dual residual of ~1e-9 (1 pass still fails 1 in ~1500).
     pub refine_steps: u32,
+    /// Refinement runs only once max W / min W exceeds this (the reduced solve is exact to
+    /// rounding before; skipping it there halves the cost of an iteration).
+    pub refine_w_ratio: f64,
     /// Polishing: an iterate that meets the tolerances is returned at once only when every
     /// pair is decided, min(s_i, λ_i) ≤ tol_sharp; otherwise up to `max_polish` further
     /// iterations run, each accepted only while the tolerances still hold (else the last
@@ -95,6 +141,7 @@ impl Default for IpmSettings {
             step_fraction: 0.99,
             warm_floor: 1e-2,
             refine_steps: 3,
+            refine_w_ratio: 1e8,
             tol_sharp: 1e-9,
             max_polish: 3,
         }
@@ -173,6 +220,8 @@ pub struct DenseIpm {
     bz: DVector<f64>,
     bs: DVector<f64>,
     bl: DVector<f64>,
+    /// max W / min W of the current factor.
+    w_ratio: f64,
 }
 
 impl DenseIpm {
@@ -209,6 +258,7 @@ impl DenseIpm {
             bz: vn(),
             bs: vm(),
             bl: vm(),
+            w_ratio: f64::INFINITY,
         }
     }
 
@@ -235,7 +285,7 @@ impl DenseIpm {
     }
 
     /// Solves `qp`; the shapes must be those given at construction.
-    pub fn solve(&mut self, qp: &DenseQp, start: Start) -> IpmInfo {
+    pub fn solve<C: Constraints>(&mut self, qp: &DenseQp<C>, start: Start) -> IpmInfo {
         let mut info = IpmInfo {
             status: IpmStatus::NumericalError,
             iterations: 0,
@@ -308,7 +358,12 @@ impl DenseIpm {
     }
 
     /// One predictor–corrector iteration from the current point (residuals current).
-    fn step(&mut self, qp: &DenseQp, gap: f64, small_steps: &mut u32) -> Result<(), IpmStatus> {
+    fn step<C: Constraints>(
+        &mut self,
+        qp: &DenseQp<C>,
+        gap: f64,
+        small_steps: &mut u32,
+    ) -> Result<(), IpmStatus> {
         let st = self.settings;
         let m = self.m as f64;
         let mu = gap / m;
@@ -317,7 +372,7 @@ impl DenseIpm {
         }
         // predictor: r_c = s∘λ, so Λ⁻¹r_c = s
         self.rc.copy_from(&self.s);
-        self.direction(qp);
+        self.direction(qp, false);
         let alpha_a = self.max_step();
         let mut mu_a = 0.0;
         for i in 0..self.m {
@@ -332,7 +387,7 @@ impl DenseIpm {
         for i in 0..self.m {
             self.rc[i] = self.s[i] + (self.ds_a[i] * self.dl_a[i] - sigma * mu) / self.lam[i];
         }
-        self.direction(qp);
+        self.direction(qp, true);
         let alpha = (st.step_fraction * self.max_step()).min(1.0);
         if !alpha.is_finite() {
             return Err(IpmStatus::NumericalError);
@@ -386,7 +441,7 @@ impl DenseIpm {
         }
     }
 
-    fn initialise(&mut self, qp: &DenseQp, start: Start) -> Result<(), ()> {
+    fn initialise<C: Constraints>(&mut self, qp: &DenseQp<C>, start: Start) -> Result<(), ()> {
         let floor = self.settings.warm_floor;
         match start {
             Start::Warm { z, lambda } if z.len() == self.n && z.iter().all(|v| v.is_finite()) => {
@@ -413,7 +468,7 @@ impl DenseIpm {
                 let _ = self.residuals(qp);
                 self.factor(qp)?;
                 self.rc.copy_from(&self.s);
-                self.direction(qp);
+                self.direction(qp, false);
                 self.z += &self.dz;
                 for i in 0..self.m {
                     self.s[i] = (self.s[i] + self.ds[i]).abs().max(1.0);
@@ -427,7 +482,7 @@ impl DenseIpm {
     /// r_d = Pz + q + Aᵀλ, r_p = Az + s − b; leaves Pz in `tn`. Returns the scales of the
     /// feasibility tests, 1 + max(‖Az‖∞, ‖s‖∞, ‖b‖∞) and 1 + max(‖Pz‖∞, ‖Aᵀλ‖∞, ‖q‖∞)
     /// (as Clarabel's), so cancellation in large terms does not block convergence.
-    fn residuals(&mut self, qp: &DenseQp) -> (f64, f64) {
+    fn residuals<C: Constraints>(&mut self, qp: &DenseQp<C>) -> (f64, f64) {
         self.tn.gemv(1.0, &qp.p, &self.z, 0.0);
         qp.a.tr_mul(&self.lam, &mut self.rd);
         let dual = 1.0 + self.tn.amax().max(self.rd.amax()).max(qp.q.amax());
@@ -441,10 +496,15 @@ impl DenseIpm {
     }
 
     /// K = P + AᵀWA, factored in place.
-    fn factor(&mut self, qp: &DenseQp) -> Result<(), ()> {
+    fn factor<C: Constraints>(&mut self, qp: &DenseQp<C>) -> Result<(), ()> {
+        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
         for i in 0..self.m {
-            self.w[i] = self.lam[i] / self.s[i];
+            let w = self.lam[i] / self.s[i];
+            self.w[i] = w;
+            lo = lo.min(w);
+            hi = hi.max(w);
         }
+        self.w_ratio = hi / lo;
         self.k.copy_from(&qp.p);
         qp.a.add_gram_lower(&self.w, &mut self.k);
         cholesky_in_place(&mut self.k).map_err(|_| ())
@@ -453,7 +513,9 @@ impl DenseIpm {
     /// Newton direction for the current factor and `rc` = Λ⁻¹r_c, with `refine_steps` of
     /// iterative refinement against the unreduced system. Near the end W spans ~1e±15 and
     /// dλ = W(·) loses digits, which without refinement stalls the dual residual at ~1e-9.
-    fn direction(&mut self, qp: &DenseQp) {
+    /// Only the corrector is refined: the predictor merely sets σ and the second-order
+    /// term, and an error there is corrected by the refined corrector.
+    fn direction<C: Constraints>(&mut self, qp: &DenseQp<C>, refine: bool) {
         newton(
             &self.k,
             &qp.a,
@@ -467,6 +529,10 @@ impl DenseIpm {
             &mut self.ds,
             &mut self.dl,
         );
+        // the plain solve is accurate while W is benign (most iterations)
+        if !refine || self.w_ratio.is_nan() || self.w_ratio <= self.settings.refine_w_ratio {
+            return;
+        }
         for _ in 0..self.settings.refine_steps {
             // residuals of P dz + Aᵀdλ = −r_d, A dz + ds = −r_p, ds + Λ⁻¹S dλ = −Λ⁻¹r_c,
             // negated into "r" form for the same solve
@@ -518,7 +584,12 @@ impl DenseIpm {
     }
 
     /// Farkas test on y = λ/‖λ‖∞ (residuals must be current: Aᵀλ = r_d − Pz − q).
-    fn certifies_infeasible(&mut self, qp: &DenseQp, a_scale: f64, b_scale: f64) -> bool {
+    fn certifies_infeasible<C: Constraints>(
+        &mut self,
+        qp: &DenseQp<C>,
+        a_scale: f64,
+        b_scale: f64,
+    ) -> bool {
         let tol = self.settings.tol_infeas;
         let lmax = self.lam.amax();
         if lmax.is_nan() || lmax <= 1.0 / tol {
@@ -536,9 +607,9 @@ impl DenseIpm {
 /// One solve of the reduced Newton system: dz = K⁻¹(−r_d − AᵀW(r_p − rc)),
 /// dλ = W(A dz + r_p − rc), ds = −rc − W⁻¹dλ (rc = Λ⁻¹r_c).
 #[allow(clippy::too_many_arguments)]
-fn newton(
+fn newton<C: Constraints>(
     k: &DMatrix<f64>,
-    a: &RowMatrix,
+    a: &C,
     w: &DVector<f64>,
     rd: &DVector<f64>,
     rp: &DVector<f64>,

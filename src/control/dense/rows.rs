@@ -80,25 +80,21 @@ impl RowMatrix {
 
     /// out = A x.
     pub fn mul(&self, x: &DVector<f64>, out: &mut DVector<f64>) {
-        for r in 0..self.m {
-            let mut acc = 0.0;
-            for k in self.rowptr[r]..self.rowptr[r + 1] {
-                acc += self.val[k] * x[self.col[k]];
-            }
-            out[r] = acc;
+        let xs = x.as_slice();
+        for (o, w) in out.as_mut_slice().iter_mut().zip(self.rowptr.windows(2)) {
+            let (v, c) = (&self.val[w[0]..w[1]], &self.col[w[0]..w[1]]);
+            *o = v.iter().zip(c).map(|(a, &j)| a * xs[j]).sum();
         }
     }
 
     /// out = Aᵀ y.
     pub fn tr_mul(&self, y: &DVector<f64>, out: &mut DVector<f64>) {
         out.fill(0.0);
-        for r in 0..self.m {
-            let yr = y[r];
-            if yr == 0.0 {
-                continue;
-            }
-            for k in self.rowptr[r]..self.rowptr[r + 1] {
-                out[self.col[k]] += self.val[k] * yr;
+        let os = out.as_mut_slice();
+        for (&yr, w) in y.as_slice().iter().zip(self.rowptr.windows(2)) {
+            let (v, c) = (&self.val[w[0]..w[1]], &self.col[w[0]..w[1]]);
+            for (a, &j) in v.iter().zip(c) {
+                os[j] += a * yr;
             }
         }
     }
@@ -107,16 +103,14 @@ impl RowMatrix {
     pub fn add_gram_lower(&self, w: &DVector<f64>, k: &mut DMatrix<f64>) {
         let n = self.n;
         let ks = k.as_mut_slice();
-        for r in 0..self.m {
-            let (lo, hi) = (self.rowptr[r], self.rowptr[r + 1]);
-            let wr = w[r];
-            for a in lo..hi {
+        for (&wr, win) in w.as_slice().iter().zip(self.rowptr.windows(2)) {
+            let (v, c) = (&self.val[win[0]..win[1]], &self.col[win[0]..win[1]]);
+            for a in 0..v.len() {
                 // columns ascending: entry (col[b], col[a]) with b ≥ a is in the lower part
-                let ca = self.col[a];
-                let wa = wr * self.val[a];
-                let base = ca * n;
-                for b in a..hi {
-                    ks[base + self.col[b]] += wa * self.val[b];
+                let wa = wr * v[a];
+                let col = &mut ks[c[a] * n..(c[a] + 1) * n];
+                for (vb, &cb) in v[a..].iter().zip(&c[a..]) {
+                    col[cb] += wa * vb;
                 }
             }
         }
@@ -145,24 +139,24 @@ pub fn cholesky_in_place(k: &mut DMatrix<f64>) -> Result<(), usize> {
     let n = k.nrows();
     let s = k.as_mut_slice();
     for j in 0..n {
-        let d = s[j * n + j];
+        let (head, tail) = s.split_at_mut((j + 1) * n);
+        let col_j = &mut head[j * n..];
+        let d = col_j[j];
         if !(d > 0.0 && d.is_finite()) {
             return Err(j);
         }
         let l = d.sqrt();
-        s[j * n + j] = l;
+        col_j[j] = l;
         let inv = 1.0 / l;
-        for i in (j + 1)..n {
-            s[j * n + i] *= inv;
-        }
+        col_j[j + 1..].iter_mut().for_each(|v| *v *= inv);
         // right-looking update of the trailing lower triangle, one column at a time
-        for c in (j + 1)..n {
-            let lcj = s[j * n + c];
+        for (c, col_c) in ((j + 1)..n).zip(tail.chunks_exact_mut(n)) {
+            let lcj = col_j[c];
             if lcj == 0.0 {
                 continue;
             }
-            for i in c..n {
-                s[c * n + i] -= s[j * n + i] * lcj;
+            for (a, b) in col_c[c..].iter_mut().zip(&col_j[c..]) {
+                *a -= b * lcj;
             }
         }
     }
@@ -173,18 +167,20 @@ pub fn cholesky_in_place(k: &mut DMatrix<f64>) -> Result<(), usize> {
 pub fn cholesky_solve(l: &DMatrix<f64>, r: &mut DVector<f64>) {
     let n = l.nrows();
     let s = l.as_slice();
-    for j in 0..n {
-        let y = r[j] / s[j * n + j];
+    let r = r.as_mut_slice();
+    for (j, col) in s.chunks_exact(n).enumerate() {
+        let y = r[j] / col[j];
         r[j] = y;
-        for i in (j + 1)..n {
-            r[i] -= s[j * n + i] * y;
+        for (ri, li) in r[j + 1..].iter_mut().zip(&col[j + 1..]) {
+            *ri -= li * y;
         }
     }
-    for j in (0..n).rev() {
-        let mut acc = r[j];
-        for i in (j + 1)..n {
-            acc -= s[j * n + i] * r[i];
-        }
-        r[j] = acc / s[j * n + j];
+    for (j, col) in s.chunks_exact(n).enumerate().rev() {
+        let dot: f64 = r[j + 1..]
+            .iter()
+            .zip(&col[j + 1..])
+            .map(|(a, b)| a * b)
+            .sum();
+        r[j] = (r[j] - dot) / col[j];
     }
 }
