@@ -118,8 +118,10 @@ fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
     }
     for (name, cfg) in variants {
         let mut l = Loop::new(&cfg, dt_s);
-        // one pass for the iteration statistics
-        let n = l.r.len() - np - 1;
+        // one pass over the route for the iteration statistics (a few cycles in the `--test`
+        // smoke run of scripts/test-all.sh)
+        let smoke = std::env::args().any(|a| a == "--test");
+        let n = if smoke { 3 } else { l.r.len() - np - 1 };
         let (mut it, mut t) = (0u64, Duration::ZERO);
         for _ in 0..n {
             let (i, s) = l.cycle();

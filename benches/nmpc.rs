@@ -229,7 +229,7 @@ fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
             bad += u32::from(!ok);
         }
         eprintln!(
-            "({np},{nc}) {name}: {:.2} QPs and {:.1} Clarabel iterations per step, {bad} cycles without a solution (of {n})",
+            "({np},{nc}) {name}: {:.2} QPs and {:.1} solver iterations per step, {bad} cycles without a solution (of {n})",
             (l.ctrl.qps() - qps0) as f64 / n as f64,
             it as f64 / n as f64
         );

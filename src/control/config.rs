@@ -109,7 +109,10 @@ pub struct MpcConfig {
     pub feedforward_residual: bool,
     /// QP layout handed to Clarabel.
     pub qp_form: QpForm,
-    /// Solver of the QP (`--qp clarabel|dense` on `benthic sim`).
+    /// Solver of the QP (`--qp clarabel|dense` on `benthic sim`). Dense by default: in every
+    /// built-in scenario and the closed-loop tests it solves every cycle (no Clarabel
+    /// fallback) within 3e-9 of the certified optimum, where Clarabel at 1e-10 is within
+    /// 3e-8, at 1/3 of Clarabel's step time (docs/performance.md).
     pub qp_solver: QpSolver,
     /// Starting point of each dense solve (ignored by Clarabel).
     pub dense_warm_start: WarmStart,
@@ -138,7 +141,7 @@ impl Default for MpcConfig {
             linearisation: Linearisation::Ltv,
             feedforward_residual: true,
             qp_form: QpForm::Auto,
-            qp_solver: QpSolver::Clarabel,
+            qp_solver: QpSolver::Dense,
             dense_warm_start: WarmStart::PrimalDual,
             max_iter: 50,
             time_limit_fraction: 0.5,
@@ -406,11 +409,13 @@ mod tests {
         let c: MpcConfig =
             toml::from_str("np = 20\nnc = 10\nlinearisation = \"frozen\"\nqp_form = \"sparse\"")
                 .unwrap();
+        // the sparse form is Clarabel's: the default dense solver refuses it, naming the fix
+        assert!(c.validate().is_err());
         assert_eq!((c.np, c.nc), (20, 10));
         assert_eq!(c.linearisation, Linearisation::Frozen);
         assert_eq!(c.qp_form, QpForm::Sparse);
         assert_eq!(c.q, [10.0, 10.0, 5.0]);
-        assert_eq!(c.qp_solver, QpSolver::Clarabel);
+        assert_eq!(c.qp_solver, QpSolver::Dense);
         assert!(toml::from_str::<MpcConfig>("npp = 3").is_err());
         let c: MpcConfig =
             toml::from_str("qp_solver = \"dense\"\ndense_warm_start = \"primal\"").unwrap();

@@ -20,6 +20,8 @@ fn cfg(np: usize, nc: usize, form: QpForm) -> MpcConfig {
         np,
         nc,
         qp_form: form,
+        // these tests exercise the Clarabel path (the dense one: mpc_dense_tests.rs)
+        qp_solver: QpSolver::Clarabel,
         // debug builds under a parallel test run are ~20x slower than release
         time_limit_fraction: 1.0,
         ..MpcConfig::default()

@@ -112,3 +112,38 @@ fn unknown_controller_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("pid") && err.contains("mpc-akf"), "{err}");
 }
+
+#[test]
+fn qp_flag_selects_the_solver_with_the_same_result() {
+    let run = |qp: &str| {
+        let out = benthic()
+            .args([
+                "sim",
+                "--controller",
+                "mpc",
+                "--correction-only",
+                "--json",
+                "--qp",
+                qp,
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        v["runs"][0]["rms_m"].as_f64().unwrap()
+    };
+    let (dense, clarabel) = (run("dense"), run("clarabel"));
+    // both solve the same QPs to ~1e-8: the same closed loop to the micrometre
+    assert!((dense - clarabel).abs() < 1e-6, "{dense} vs {clarabel}");
+    let out = benthic().args(["sim", "--qp", "osqp"]).output().unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("osqp") && err.contains("clarabel, dense"),
+        "{err}"
+    );
+}

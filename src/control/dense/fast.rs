@@ -5,7 +5,8 @@
 use nalgebra::DVector;
 use serde::{Deserialize, Serialize};
 
-use super::ipm::{Constraints, DenseIpm, DenseQp, IpmInfo, IpmSettings, IpmStatus, Start};
+use super::ipm::{DenseIpm, DenseQp, IpmInfo, IpmSettings, IpmStatus, Start};
+use super::rows::Constraints;
 use super::structured::CondensedRows;
 use crate::control::qp::{CondensedQp, IneqRows};
 

@@ -10,50 +10,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::rows::{RowMatrix, cholesky_in_place, cholesky_solve};
-
-/// The constraint matrix A as the solver uses it: products and the weighted Gram update.
-pub trait Constraints {
-    fn nrows(&self) -> usize;
-    fn ncols(&self) -> usize;
-    /// out = A x.
-    fn mul(&self, x: &DVector<f64>, out: &mut DVector<f64>);
-    /// out = Aᵀ y.
-    fn tr_mul(&self, y: &DVector<f64>, out: &mut DVector<f64>);
-    /// Adds Σ w_r a_r a_rᵀ to the lower triangle of `k`.
-    fn add_gram_lower(&self, w: &DVector<f64>, k: &mut DMatrix<f64>);
-    /// max |entry| (at least 1 for structural ±1 rows).
-    fn max_abs(&self) -> f64;
-    fn is_finite(&self) -> bool;
-    fn to_dense(&self) -> DMatrix<f64>;
-}
-
-impl Constraints for RowMatrix {
-    fn nrows(&self) -> usize {
-        RowMatrix::nrows(self)
-    }
-    fn ncols(&self) -> usize {
-        RowMatrix::ncols(self)
-    }
-    fn mul(&self, x: &DVector<f64>, out: &mut DVector<f64>) {
-        RowMatrix::mul(self, x, out)
-    }
-    fn tr_mul(&self, y: &DVector<f64>, out: &mut DVector<f64>) {
-        RowMatrix::tr_mul(self, y, out)
-    }
-    fn add_gram_lower(&self, w: &DVector<f64>, k: &mut DMatrix<f64>) {
-        RowMatrix::add_gram_lower(self, w, k)
-    }
-    fn max_abs(&self) -> f64 {
-        RowMatrix::max_abs(self)
-    }
-    fn is_finite(&self) -> bool {
-        self.val.iter().all(|v| v.is_finite())
-    }
-    fn to_dense(&self) -> DMatrix<f64> {
-        RowMatrix::to_dense(self)
-    }
-}
+use super::rows::{Constraints, RowMatrix, cholesky_in_place, cholesky_solve};
 
 /// The problem data, in the solver's layout.
 #[derive(Debug, Clone, PartialEq)]

@@ -13,8 +13,8 @@ mod structured;
 
 pub(crate) use fast::FastPath;
 pub use fast::WarmStart;
-pub use ipm::{Constraints, DenseIpm, DenseQp, IpmInfo, IpmSettings, IpmStatus, Start};
-pub use rows::{RowMatrix, cholesky_in_place, cholesky_solve};
+pub use ipm::{DenseIpm, DenseQp, IpmInfo, IpmSettings, IpmStatus, Start};
+pub use rows::{Constraints, RowMatrix, cholesky_in_place, cholesky_solve};
 pub use structured::CondensedRows;
 
 #[cfg(test)]

@@ -1,5 +1,6 @@
-//! Row-compressed constraint matrix with a fixed pattern, and the two dense kernels the
-//! interior-point method needs on it (in-place lower Cholesky and its triangular solves).
+//! The constraint-operator interface of the interior-point method, the row-compressed
+//! matrix with a fixed pattern that implements it for general problems, and the two dense
+//! kernels the method needs (in-place lower Cholesky and its triangular solves).
 //!
 //! The condensed QP's A is mostly ±1 bound rows (rate, absolute, slack) with a few dense
 //! corridor rows, so the Gram update Σ wᵢ aᵢaᵢᵀ over the stored entries costs Σ nnzᵢ²
@@ -130,6 +131,49 @@ impl RowMatrix {
             }
         }
         d
+    }
+}
+
+/// The constraint matrix A as the solver uses it: products and the weighted Gram update.
+pub trait Constraints {
+    fn nrows(&self) -> usize;
+    fn ncols(&self) -> usize;
+    /// out = A x.
+    fn mul(&self, x: &DVector<f64>, out: &mut DVector<f64>);
+    /// out = Aᵀ y.
+    fn tr_mul(&self, y: &DVector<f64>, out: &mut DVector<f64>);
+    /// Adds Σ w_r a_r a_rᵀ to the lower triangle of `k`.
+    fn add_gram_lower(&self, w: &DVector<f64>, k: &mut DMatrix<f64>);
+    /// max |entry| (at least 1 for structural ±1 rows).
+    fn max_abs(&self) -> f64;
+    fn is_finite(&self) -> bool;
+    fn to_dense(&self) -> DMatrix<f64>;
+}
+
+impl Constraints for RowMatrix {
+    fn nrows(&self) -> usize {
+        RowMatrix::nrows(self)
+    }
+    fn ncols(&self) -> usize {
+        RowMatrix::ncols(self)
+    }
+    fn mul(&self, x: &DVector<f64>, out: &mut DVector<f64>) {
+        RowMatrix::mul(self, x, out)
+    }
+    fn tr_mul(&self, y: &DVector<f64>, out: &mut DVector<f64>) {
+        RowMatrix::tr_mul(self, y, out)
+    }
+    fn add_gram_lower(&self, w: &DVector<f64>, k: &mut DMatrix<f64>) {
+        RowMatrix::add_gram_lower(self, w, k)
+    }
+    fn max_abs(&self) -> f64 {
+        RowMatrix::max_abs(self)
+    }
+    fn is_finite(&self) -> bool {
+        self.val.iter().all(|v| v.is_finite())
+    }
+    fn to_dense(&self) -> DMatrix<f64> {
+        RowMatrix::to_dense(self)
     }
 }
 

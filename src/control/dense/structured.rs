@@ -6,7 +6,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::ipm::Constraints;
+use super::rows::Constraints;
 use crate::control::qp::IneqRows;
 
 /// Row layout of `IneqRows` (offset 0) for `nc` moves of two wheels and `n_corr` corridor
