@@ -652,7 +652,8 @@ fn sim(args: SimArgs) -> Result<()> {
         s => match ControllerChoice::parse(s) {
             Some(c) => vec![c],
             None => bail!(
-                "unknown --controller {s:?}; allowed: mpc, mpc-kf, mpc-akf, mpc-akf-d, nmpc, nmpc-rti, all, paper"
+                "unknown --controller {s:?}; allowed: {}, all, paper",
+                ControllerChoice::names()
             ),
         },
     };

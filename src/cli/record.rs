@@ -423,7 +423,8 @@ pub fn recipe_of(
 pub fn parse_controller(s: &str) -> Result<ControllerChoice> {
     ControllerChoice::parse(s).with_context(|| {
         format!(
-            "unknown --controller {s:?}; allowed: mpc, mpc-kf, mpc-akf, mpc-akf-d, nmpc, nmpc-rti"
+            "unknown --controller {s:?}; allowed: {}",
+            ControllerChoice::names()
         )
     })
 }

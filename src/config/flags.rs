@@ -8,7 +8,7 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum FlagError {
-    #[error("unknown --controller {0:?}; allowed: mpc, mpc-kf, mpc-akf, mpc-akf-d, nmpc, nmpc-rti")]
+    #[error("unknown --controller {0:?}; allowed: {names}", names = crate::supervisor::ControllerChoice::names())]
     Controller(String),
     #[error("{flag} = {value} is too large; allowed 0..=9223372036854775807")]
     TooLarge { flag: &'static str, value: u64 },
