@@ -86,6 +86,33 @@ impl<const N: usize> LinearKf<N> {
         Ok(())
     }
 
+    /// Eq. (14–15) for a transition F = D + L with D diagonal and L a few off-diagonal entries
+    /// (the odometry Jacobian: identity plus the lever arms of heading, current and slip, and the
+    /// Gauss–Markov decay of the disturbances). P⁻ = F P Fᵀ + Q in O(N² + N·nnz) instead of the
+    /// 2N³ of two dense products, which dominated the 8-state filter. On failure the filter is
+    /// unchanged.
+    pub fn predict_sparse(
+        &mut self,
+        x_pred: SVector<f64, N>,
+        f: &SparseTransition<N>,
+        q: &SMatrix<f64, N, N>,
+    ) -> Result<(), EstimateError> {
+        // Column operations only (contiguous in nalgebra's column-major storage): with P
+        // symmetric, F P Fᵀ = ((P Fᵀ)ᵀ Fᵀ)ᵀ, and the outer transpose is absorbed by the
+        // symmetrisation.
+        let a = f.right_mul_transpose(&self.p).transpose();
+        let b = f.right_mul_transpose(&a);
+        let p = symmetrise(&(b + q));
+        if !finite(x_pred.as_slice()) || !finite(p.as_slice()) {
+            return Err(EstimateError::NonFinite {
+                what: "predicted state or covariance",
+            });
+        }
+        self.x = x_pred;
+        self.p = p;
+        Ok(())
+    }
+
     /// Innovation for a residual computed by the caller (e.g. a wrapped angle difference).
     pub fn innovation<const M: usize>(
         &self,
@@ -196,6 +223,80 @@ impl<const N: usize> LinearKf<N> {
         })?;
         let e = self.x - truth;
         Ok(e.dot(&chol.solve(&e)))
+    }
+}
+
+/// Maximum number of off-diagonal entries of a [`SparseTransition`].
+pub const MAX_TRANSITION_ENTRIES: usize = 16;
+
+/// A state transition F = diag(d) + Σ v·e_i e_kᵀ (i ≠ k) stored as its diagonal and a short
+/// list of off-diagonal entries; built without allocation.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SparseTransition<const N: usize> {
+    diag: SVector<f64, N>,
+    off: [(usize, usize, f64); MAX_TRANSITION_ENTRIES],
+    len: usize,
+}
+
+impl<const N: usize> Default for SparseTransition<N> {
+    fn default() -> Self {
+        Self::identity()
+    }
+}
+
+impl<const N: usize> SparseTransition<N> {
+    pub fn identity() -> Self {
+        Self {
+            diag: SVector::repeat(1.0),
+            off: [(0, 0, 0.0); MAX_TRANSITION_ENTRIES],
+            len: 0,
+        }
+    }
+
+    pub fn set_diag(&mut self, i: usize, v: f64) {
+        self.diag[i] = v;
+    }
+
+    /// Sets F[i][k] for i ≠ k (a repeated (i, k) adds). Panics only on a programming error:
+    /// more than [`MAX_TRANSITION_ENTRIES`] entries or an index out of range.
+    pub fn set(&mut self, i: usize, k: usize, v: f64) {
+        assert!(i < N && k < N && i != k, "off-diagonal entry ({i}, {k}) of {N}×{N}");
+        assert!(self.len < MAX_TRANSITION_ENTRIES, "too many entries");
+        self.off[self.len] = (i, k, v);
+        self.len += 1;
+    }
+
+    fn entries(&self) -> &[(usize, usize, f64)] {
+        &self.off[..self.len]
+    }
+
+    /// M Fᵀ: column j of the result is d_j·M[:, j] + Σ over entries (j, k, v) of v·M[:, k].
+    fn right_mul_transpose(&self, m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+        let mut out = *m;
+        let (src, dst) = (m.as_slice(), out.as_mut_slice());
+        for (j, col) in dst.chunks_exact_mut(N).enumerate() {
+            let d = self.diag[j];
+            if d != 1.0 {
+                col.iter_mut().for_each(|c| *c *= d);
+            }
+        }
+        for &(j, k, v) in self.entries() {
+            let from = &src[k * N..(k + 1) * N];
+            let to = &mut dst[j * N..(j + 1) * N];
+            for (t, f) in to.iter_mut().zip(from) {
+                *t += v * f;
+            }
+        }
+        out
+    }
+
+    /// The dense F (for tests and the general predict).
+    pub fn to_dense(&self) -> SMatrix<f64, N, N> {
+        let mut f = SMatrix::from_diagonal(&self.diag);
+        for &(i, k, v) in self.entries() {
+            f[(i, k)] += v;
+        }
+        f
     }
 }
 

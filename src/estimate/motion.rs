@@ -17,7 +17,7 @@
 //! has no coupling: its columns of F are zero, its process noise is zero and its covariance
 //! never mixes with the pose block, so the pose estimate is the 3-state filter's exactly.
 
-use super::kalman::LinearKf;
+use super::kalman::{LinearKf, SparseTransition};
 use super::{DisturbanceConfig, EstimateError};
 use crate::model::BodyRates;
 use nalgebra::{SMatrix, SVector};
@@ -178,15 +178,15 @@ pub fn propagate<const N: usize>(
     x_pred[X] += dx;
     x_pred[Y] += dy;
     x_pred[PHI] += dphi;
-    let mut f = SMatrix::<f64, N, N>::identity();
-    f[(X, PHI)] = -dy;
-    f[(Y, PHI)] = dx;
+    let mut f = SparseTransition::<N>::identity();
+    f.set(X, PHI, -dy);
+    f.set(Y, PHI, dx);
     let mut qm = SMatrix::<f64, N, N>::zeros();
     if let Some(d) = d {
         x_pred[X] += x[CURRENT_E] * dt_s;
         x_pred[Y] += x[CURRENT_N] * dt_s;
-        f[(X, CURRENT_E)] = dt_s;
-        f[(Y, CURRENT_N)] = dt_s;
+        f.set(X, CURRENT_E, dt_s);
+        f.set(Y, CURRENT_N, dt_s);
         // ∂(dx, dy, dφ)/∂s through v and φ̇ (mid-step heading; steps are one encoder period).
         let k = 1.0 + x[YAW_EFF];
         let (dv_dl, dv_dr) = (0.5 * v_l, 0.5 * v_r);
@@ -196,24 +196,24 @@ pub fn propagate<const N: usize>(
             (SLIP_R, dv_dr, dw_dr),
             (YAW_EFF, 0.0, w_tracks),
         ] {
-            f[(X, col)] = dt_s * (dv * c - v * s * 0.5 * dt_s * dw);
-            f[(Y, col)] = dt_s * (dv * s + v * c * 0.5 * dt_s * dw);
-            f[(PHI, col)] = dt_s * dw;
+            f.set(X, col, dt_s * (dv * c - v * s * 0.5 * dt_s * dw));
+            f.set(Y, col, dt_s * (dv * s + v * c * 0.5 * dt_s * dw));
+            f.set(PHI, col, dt_s * dw);
         }
-        let ac = (-dt_s / d.current_tau_s).exp();
-        let as_ = (-dt_s / d.slip_tau_s).exp();
-        let ay = (-dt_s / d.yaw_tau_s).exp();
+        let ac = decay(dt_s / d.current_tau_s);
+        let as_ = decay(dt_s / d.slip_tau_s);
+        let ay = decay(dt_s / d.yaw_tau_s);
         x_pred[YAW_EFF] *= ay;
-        f[(YAW_EFF, YAW_EFF)] = ay;
+        f.set_diag(YAW_EFF, ay);
         qm[(YAW_EFF, YAW_EFF)] = d.yaw_sigma.powi(2) * (1.0 - ay * ay);
         x_pred[CURRENT_E] *= ac;
         x_pred[CURRENT_N] *= ac;
         x_pred[SLIP_L] *= as_;
         x_pred[SLIP_R] *= as_;
-        f[(CURRENT_E, CURRENT_E)] = ac;
-        f[(CURRENT_N, CURRENT_N)] = ac;
-        f[(SLIP_L, SLIP_L)] = as_;
-        f[(SLIP_R, SLIP_R)] = as_;
+        f.set_diag(CURRENT_E, ac);
+        f.set_diag(CURRENT_N, ac);
+        f.set_diag(SLIP_L, as_);
+        f.set_diag(SLIP_R, as_);
         let qc = d.current_sigma_mps.powi(2) * (1.0 - ac * ac);
         let qs = d.slip_sigma.powi(2) * (1.0 - as_ * as_);
         qm[(CURRENT_E, CURRENT_E)] = qc;
@@ -230,7 +230,18 @@ pub fn propagate<const N: usize>(
     qm[(Y, X)] = qxy;
     qm[(Y, Y)] = s * s * along + c * c * cross;
     qm[(PHI, PHI)] = q.heading_rad2_per_s * dt_s + q.heading_rad2_per_rad * dphi.abs();
-    kf.predict_with_mean(x_pred, &f, &qm)
+    kf.predict_sparse(x_pred, &f, &qm)
+}
+
+/// e^(−h) for h ≥ 0. Odometry steps are milliseconds against correlation times of minutes, so
+/// h is ~1e-5: there the Taylor series to h⁴ is exact to rounding (its error h⁵/120 is below
+/// 1e-17 for h < 1e-3) and costs a fraction of a libm `exp`, which ran three times per step.
+fn decay(h: f64) -> f64 {
+    if h < 1e-3 {
+        1.0 - h * (1.0 - h * (0.5 - h * (1.0 / 6.0 - h / 24.0)))
+    } else {
+        (-h).exp()
+    }
 }
 
 #[cfg(test)]
@@ -305,6 +316,14 @@ mod tests {
         let err = (kf.covariance() - ffd).abs().max();
         // Mid-step approximation of the slip columns: O(dt²) relative to the column.
         assert!(err < 1e-5, "max |F Fᵀ − P⁻| = {err}");
+    }
+
+    #[test]
+    fn decay_series_matches_exp() {
+        for h in [0.0, 1e-9, 3.3e-5, 1e-4, 9.99e-4, 1e-3, 0.5, 20.0] {
+            let (a, b) = (decay(h), (-h).exp());
+            assert!((a - b).abs() <= 2.0 * f64::EPSILON * b, "h = {h}: {a} vs {b}");
+        }
     }
 
     #[test]
