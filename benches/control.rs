@@ -1,6 +1,7 @@
 //! Criterion benches of one LTV-MPC step (linearise + assemble + QP solve) in closed
 //! loop on DESIGN §5 Case 1 (34 m lane, 180° turn of radius 10 m, lane back, 1 m/s), per
-//! horizon, QP form and solver (Clarabel; the dense fast path with its warm starts).
+//! horizon, QP form and solver (Clarabel; the dense fast path with its warm starts; the dense
+//! path predicting with a disturbance estimate, as `mpc-akf-d` does).
 //! T = 1 s at (10,5), T = 0.1 s at (20,10), (40,20) and (80,40). Limits as the Python
 //! peers: |ω| ≤ 5 rad/s, |Δω| ≤ 0.5 rad/s per step.
 
@@ -9,7 +10,7 @@ use std::time::Duration;
 
 use benthic::control::dense::WarmStart;
 use benthic::control::refgen::EulerReference;
-use benthic::control::{Controller, InputLimits, LtvMpc, MpcConfig, QpForm, QpSolver};
+use benthic::control::{Controller, Disturbance, InputLimits, LtvMpc, MpcConfig, QpForm, QpSolver};
 use benthic::model::{Pose, VehicleParams, WheelSpeeds};
 use criterion::{Criterion, criterion_group, criterion_main};
 
@@ -116,8 +117,20 @@ fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
         variants
             .retain(|(n, _)| !matches!(*n, "condensed_lean5" | "condensed_full" | "sparse_full"));
     }
+    variants.push(("dense_disturbed", dense(WarmStart::PrimalDual)));
     for (name, cfg) in variants {
         let mut l = Loop::new(&cfg, dt_s);
+        if name == "dense_disturbed" {
+            // The controller of `mpc-akf-d`: the prediction carries the estimated current,
+            // per-track slip and skid-steering efficiency (values of a soft-sediment run).
+            l.mpc.set_disturbance(Disturbance {
+                current_east_mps: 0.0,
+                current_north_mps: 0.05,
+                slip_left: -0.03,
+                slip_right: 0.02,
+                yaw_efficiency: -0.25,
+            });
+        }
         // one pass over the route for the iteration statistics (a few cycles in the `--test`
         // smoke run of scripts/test-all.sh)
         let smoke = std::env::args().any(|a| a == "--test");

@@ -13,7 +13,8 @@ use std::time::Duration;
 
 use benthic::control::refgen::EulerReference;
 use benthic::control::{
-    Controller, InputLimits, LtvMpc, MpcConfig, Nmpc, NmpcConfig, NmpcRti, QpSolver, Shooting,
+    Controller, Disturbance, InputLimits, LtvMpc, MpcConfig, Nmpc, NmpcConfig, NmpcRti, QpSolver,
+    Shooting,
 };
 use benthic::estimate::{EstimatorConfig, EstimatorKind, PoseFilter, PositionSource};
 use benthic::model::{Pose, VehicleParams, WheelSpeeds};
@@ -60,10 +61,16 @@ struct Filtered {
 }
 
 impl Filtered {
-    fn new(kind: EstimatorKind, x: Pose) -> Self {
+    fn new(kind: EstimatorKind, disturbance: bool, x: Pose) -> Self {
+        let cfg = EstimatorConfig::default();
+        let filter = if disturbance {
+            let gauge_m = VehicleParams::default().gauge_m;
+            PoseFilter::with_disturbance(kind, &cfg, gauge_m, x, None, Duration::ZERO)
+        } else {
+            PoseFilter::new(kind, &cfg, x, None, Duration::ZERO)
+        };
         Self {
-            filter: PoseFilter::new(kind, &EstimatorConfig::default(), x, None, Duration::ZERO)
-                .expect("valid defaults"),
+            filter: filter.expect("valid defaults"),
             kind,
             rng: ChaCha8Rng::seed_from_u64(7),
             noise: Normal::new(0.0, 1.0).expect("unit normal"),
@@ -104,14 +111,16 @@ struct Loop {
 enum Kind {
     Nmpc(Shooting),
     Rti(Shooting),
-    Ltv(QpSolver, Option<EstimatorKind>),
+    /// The LTV-MPC with no filter, the paper's KF/AKF, or (true) the AKF with disturbance
+    /// states feeding the MPC's prediction (`mpc-akf-d`).
+    Ltv(QpSolver, Option<EstimatorKind>, bool),
 }
 
 impl Loop {
     fn new(np: usize, nc: usize, dt_s: f64, kind: Kind) -> Self {
         let v = VehicleParams::default();
         let qp_solver = match kind {
-            Kind::Ltv(s, _) => s,
+            Kind::Ltv(s, ..) => s,
             _ => QpSolver::Clarabel,
         };
         let cfg = MpcConfig {
@@ -136,7 +145,7 @@ impl Loop {
             Kind::Ltv(..) => Ctrl::Ltv(LtvMpc::new(v, &cfg, limits, period).expect("config")),
         };
         let filter = match kind {
-            Kind::Ltv(_, Some(k)) => Some(Filtered::new(k, Pose::default())),
+            Kind::Ltv(_, Some(k), d) => Some(Filtered::new(k, d, Pose::default())),
             _ => None,
         };
         let r = EulerReference::case1(&v, 1.0, dt_s, 2.0 * np as f64 * dt_s);
@@ -165,7 +174,8 @@ impl Loop {
         self.u = self.r.inputs_ext[0];
         self.ctrl.get().reset();
         if let Some(f) = &mut self.filter {
-            *f = Filtered::new(f.kind, self.x);
+            let d = f.filter.disturbance().is_some();
+            *f = Filtered::new(f.kind, d, self.x);
         }
     }
 
@@ -183,6 +193,15 @@ impl Loop {
             Some(f) => f.estimate(&self.vehicle, self.u, self.x, period),
             None => self.x,
         };
+        if let Some(d) = self.filter.as_ref().and_then(|f| f.filter.disturbance()) {
+            self.ctrl.get().set_disturbance(Disturbance {
+                current_east_mps: d.current_east_mps,
+                current_north_mps: d.current_north_mps,
+                slip_left: d.slip_left,
+                slip_right: d.slip_right,
+                yaw_efficiency: d.yaw_efficiency,
+            });
+        }
         let out = self.ctrl.get().step(&state, self.u, &w);
         self.u = out.command;
         self.x = self.plant.euler_step(self.x, self.u, self.dt_s);
@@ -196,23 +215,25 @@ fn bench_horizon(c: &mut Criterion, np: usize, nc: usize, dt_s: f64) {
     g.sample_size(20);
     g.warm_up_time(Duration::from_secs(1));
     g.measurement_time(Duration::from_secs(4));
+    let dense = MpcConfig::default().qp_solver;
     let variants = [
         ("nmpc_single", Kind::Nmpc(Shooting::Single)),
         ("nmpc_multiple", Kind::Nmpc(Shooting::Multiple)),
         ("rti_single", Kind::Rti(Shooting::Single)),
         ("rti_multiple", Kind::Rti(Shooting::Multiple)),
-        ("mpc_clarabel", Kind::Ltv(QpSolver::Clarabel, None)),
-        ("mpc_dense", Kind::Ltv(QpSolver::Dense, None)),
+        ("mpc_clarabel", Kind::Ltv(QpSolver::Clarabel, None, false)),
+        ("mpc_dense", Kind::Ltv(QpSolver::Dense, None, false)),
         (
             "mpc_kf",
-            Kind::Ltv(MpcConfig::default().qp_solver, Some(EstimatorKind::Kalman)),
+            Kind::Ltv(dense, Some(EstimatorKind::Kalman), false),
         ),
         (
             "mpc_akf",
-            Kind::Ltv(
-                MpcConfig::default().qp_solver,
-                Some(EstimatorKind::Adaptive),
-            ),
+            Kind::Ltv(dense, Some(EstimatorKind::Adaptive), false),
+        ),
+        (
+            "mpc_akf_d",
+            Kind::Ltv(dense, Some(EstimatorKind::Adaptive), true),
         ),
     ];
     for (name, kind) in variants {

@@ -47,25 +47,42 @@ impl<E: Copy, S: Copy> History<E, S> {
         self.base_t
     }
 
-    fn pop_front(&mut self) -> bool {
-        match self.entries.pop_front() {
-            Some(e) => {
-                self.base = e.after;
-                self.base_t = e.t;
-                true
-            }
-            None => false,
+    /// Folds the oldest `n` events into the base: one snapshot copy however many are dropped
+    /// (a snapshot is the size of the filter state, ~1 KB with disturbances).
+    fn fold(&mut self, n: usize) {
+        let n = n.min(self.entries.len());
+        if n == 0 {
+            return;
         }
+        let last = &self.entries[n - 1];
+        self.base = last.after;
+        self.base_t = last.t;
+        self.entries.drain(..n);
     }
 
-    /// Folds the oldest events into the base until `n` more fit.
+    /// Folds the oldest events into the base until `n` more fit. When it has to fold, it folds
+    /// at least 1/32 of the capacity, so a full buffer copies the base snapshot once per batch
+    /// rather than on every event (the depth then varies between 31/32 and all of the capacity).
     pub fn make_room(&mut self, n: usize) {
-        while self.entries.len() + n > self.capacity && self.pop_front() {}
+        let over = (self.entries.len() + n).saturating_sub(self.capacity);
+        if over > 0 {
+            self.fold(over.max(self.capacity / 32));
+        }
     }
 
     /// Folds every event older than `cutoff` into the base.
     pub fn forget_before(&mut self, cutoff: Duration) {
-        while self.entries.front().is_some_and(|e| e.t < cutoff) && self.pop_front() {}
+        self.fold(self.entries.partition_point(|e| e.t < cutoff));
+    }
+
+    /// Time of the oldest stored event (the base time when empty).
+    pub fn oldest_time(&self) -> Duration {
+        self.entries.front().map_or(self.base_t, |e| e.t)
+    }
+
+    /// The last stored entry.
+    pub fn last(&self) -> Option<&Entry<E, S>> {
+        self.entries.back()
     }
 
     /// Appends; returns false (and stores nothing) if the buffer is full.

@@ -2,7 +2,7 @@
 //! Joseph-form update with symmetrisation, innovation covariance and NIS. No heap allocation.
 
 use super::EstimateError;
-use nalgebra::{Cholesky, SMatrix, SVector};
+use nalgebra::{ArrayStorage, Cholesky, SMatrix, SVector};
 
 /// State estimate x̂ and covariance P of an N-state linear(ised) system.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -97,12 +97,20 @@ impl<const N: usize> LinearKf<N> {
         f: &SparseTransition<N>,
         q: &SMatrix<f64, N, N>,
     ) -> Result<(), EstimateError> {
-        // Column operations only (contiguous in nalgebra's column-major storage): with P
-        // symmetric, F P Fᵀ = ((P Fᵀ)ᵀ Fᵀ)ᵀ, and the outer transpose is absorbed by the
-        // symmetrisation.
-        let a = f.right_mul_transpose(&self.p).transpose();
+        // Column operations only, on nalgebra's column-major arrays: with P symmetric,
+        // F P = (P Fᵀ)ᵀ, so F P Fᵀ is two right-multiplications with a transpose between.
+        let a = transpose(&f.right_mul_transpose(&self.p.data.0));
         let b = f.right_mul_transpose(&a);
-        let p = symmetrise(&(b + q));
+        let q = &q.data.0;
+        let mut out = b;
+        for j in 0..N {
+            for i in 0..=j {
+                let v = 0.5 * (b[j][i] + b[i][j]) + 0.5 * (q[j][i] + q[i][j]);
+                out[j][i] = v;
+                out[i][j] = v;
+            }
+        }
+        let p = SMatrix::from_data(ArrayStorage(out));
         if !finite(x_pred.as_slice()) || !finite(p.as_slice()) {
             return Err(EstimateError::NonFinite {
                 what: "predicted state or covariance",
@@ -164,13 +172,7 @@ impl<const N: usize> LinearKf<N> {
     ) -> Result<(Self, Posterior<M>), EstimateError> {
         let k_eps = inn.gain * inn.residual;
         let x = self.x + k_eps;
-        // Joseph form with A = I − K H applied as rank-M corrections rather than N×N products:
-        // A P = P − K (H P), then (A P) Aᵀ = A P − ((A P) Hᵀ) Kᵀ. Same algebra (valid for any
-        // K, unlike P − K S Kᵀ), O(N²M) instead of O(N³).
-        let hp = h * self.p;
-        let ap = self.p - inn.gain * hp;
-        let apa = ap - (ap * h.transpose()) * inn.gain.transpose();
-        let p = symmetrise(&(apa + inn.gain * r * inn.gain.transpose()));
+        let p = joseph(&self.p, &inn.gain, h, r);
         if !finite(x.as_slice()) || !finite(p.as_slice()) {
             return Err(EstimateError::NonFinite {
                 what: "posterior state or covariance",
@@ -260,7 +262,10 @@ impl<const N: usize> SparseTransition<N> {
     /// Sets F[i][k] for i ≠ k (a repeated (i, k) adds). Panics only on a programming error:
     /// more than [`MAX_TRANSITION_ENTRIES`] entries or an index out of range.
     pub fn set(&mut self, i: usize, k: usize, v: f64) {
-        assert!(i < N && k < N && i != k, "off-diagonal entry ({i}, {k}) of {N}×{N}");
+        assert!(
+            i < N && k < N && i != k,
+            "off-diagonal entry ({i}, {k}) of {N}×{N}"
+        );
         assert!(self.len < MAX_TRANSITION_ENTRIES, "too many entries");
         self.off[self.len] = (i, k, v);
         self.len += 1;
@@ -270,20 +275,18 @@ impl<const N: usize> SparseTransition<N> {
         &self.off[..self.len]
     }
 
-    /// M Fᵀ: column j of the result is d_j·M[:, j] + Σ over entries (j, k, v) of v·M[:, k].
-    fn right_mul_transpose(&self, m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+    /// M Fᵀ (M as columns): column j of the result is d_j·M[:, j] + Σ over entries (j, k, v)
+    /// of v·M[:, k].
+    fn right_mul_transpose(&self, m: &[[f64; N]; N]) -> [[f64; N]; N] {
         let mut out = *m;
-        let (src, dst) = (m.as_slice(), out.as_mut_slice());
-        for (j, col) in dst.chunks_exact_mut(N).enumerate() {
-            let d = self.diag[j];
+        for (col, &d) in out.iter_mut().zip(self.diag.iter()) {
             if d != 1.0 {
                 col.iter_mut().for_each(|c| *c *= d);
             }
         }
         for &(j, k, v) in self.entries() {
-            let from = &src[k * N..(k + 1) * N];
-            let to = &mut dst[j * N..(j + 1) * N];
-            for (t, f) in to.iter_mut().zip(from) {
+            let from = &m[k];
+            for (t, f) in out[j].iter_mut().zip(from) {
                 *t += v * f;
             }
         }
@@ -298,6 +301,69 @@ impl<const N: usize> SparseTransition<N> {
         }
         f
     }
+}
+
+/// The Joseph form (I − K H) P (I − K H)ᵀ + K R Kᵀ, expanded into rank-M corrections:
+/// P − K Cᵀ − C Kᵀ + K (H C + R) Kᵀ with C = P Hᵀ. The same algebra, valid for any K (unlike
+/// P − K S Kᵀ, which needs the optimal gain), in O(N²M) instead of O(N³); computed on one
+/// triangle and mirrored, so exactly symmetric.
+fn joseph<const N: usize, const M: usize>(
+    p: &SMatrix<f64, N, N>,
+    gain: &SMatrix<f64, N, M>,
+    h: &SMatrix<f64, M, N>,
+    r: &SMatrix<f64, M, M>,
+) -> SMatrix<f64, N, N> {
+    let (pa, ka) = (&p.data.0, &gain.data.0);
+    // c[m] = column m of P Hᵀ.
+    let mut c = [[0.0; N]; M];
+    for (m, cm) in c.iter_mut().enumerate() {
+        for (j, pj) in pa.iter().enumerate() {
+            let hmj = h[(m, j)];
+            if hmj != 0.0 {
+                for (ci, &pij) in cm.iter_mut().zip(pj) {
+                    *ci += pij * hmj;
+                }
+            }
+        }
+    }
+    // S' = H C + R, then ks[m] = column m of K S'.
+    let mut s = *r;
+    for a in 0..M {
+        for (b, cb) in c.iter().enumerate() {
+            s[(a, b)] += (0..N).map(|j| h[(a, j)] * cb[j]).sum::<f64>();
+        }
+    }
+    let mut ks = [[0.0; N]; M];
+    for (m, ksm) in ks.iter_mut().enumerate() {
+        for (l, kl) in ka.iter().enumerate() {
+            let slm = 0.5 * (s[(l, m)] + s[(m, l)]);
+            for (o, &k) in ksm.iter_mut().zip(kl) {
+                *o += k * slm;
+            }
+        }
+    }
+    let mut out = *pa;
+    for j in 0..N {
+        for i in 0..=j {
+            let mut v = pa[j][i];
+            for m in 0..M {
+                v += ks[m][i] * ka[m][j] - ka[m][i] * c[m][j] - c[m][i] * ka[m][j];
+            }
+            out[j][i] = v;
+            out[i][j] = v;
+        }
+    }
+    SMatrix::from_data(ArrayStorage(out))
+}
+
+fn transpose<const N: usize>(m: &[[f64; N]; N]) -> [[f64; N]; N] {
+    let mut t = [[0.0; N]; N];
+    for (j, col) in m.iter().enumerate() {
+        for (i, &v) in col.iter().enumerate() {
+            t[i][j] = v;
+        }
+    }
+    t
 }
 
 /// (M + Mᵀ)/2; exactly symmetric because floating-point addition commutes.

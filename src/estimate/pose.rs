@@ -359,14 +359,25 @@ impl PoseFilter {
             self.stats.invalid_predicts += 1;
             warn!(error = %e, "estimator: prediction failed; state kept");
         }
+        self.push_event(t, ev);
+    }
+
+    /// Appends an event that was applied at the end of the history, and folds what has left
+    /// the history window — in batches: events are kept up to `FOLD_SLACK` longer, so that the
+    /// ~1 KB base snapshot is copied once per batch instead of once per event. Measurements are
+    /// still refused by the window itself (`measure`), so the slack changes no result.
+    fn push_event(&mut self, t: Duration, event: Event) {
+        const FOLD_SLACK: Duration = Duration::from_millis(500);
         self.history.make_room(1);
         self.history.push(Entry {
             t,
-            event: ev,
+            event,
             after: self.core,
         });
-        self.history
-            .forget_before(t.saturating_sub(self.params.history));
+        let cutoff = t.saturating_sub(self.params.history);
+        if self.history.oldest_time().saturating_add(FOLD_SLACK) < cutoff {
+            self.history.forget_before(cutoff);
+        }
     }
 
     /// INS heading (any 2π branch; the innovation is wrapped to (−π, π]) valid at `t`. A `t`
@@ -447,6 +458,14 @@ impl PoseFilter {
             return self.too_old(channel, t);
         }
         let t = t.min(now);
+        // On time (nothing stored after t and the filter already at t, the usual case for the
+        // 50 Hz heading): apply in place. The general path below gives the same state, but
+        // copies the snapshot several times on the way.
+        if t == now && self.history.last().is_none_or(|e| e.t <= t) {
+            let verdict = self.core.apply(&self.params, t, &event);
+            self.push_event(t, event);
+            return self.record(channel, t, false, Some(verdict));
+        }
         self.history.make_room(2);
         if t < self.history.base_time() {
             return self.too_old(channel, t);

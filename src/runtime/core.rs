@@ -48,8 +48,10 @@ pub struct Tick {
 pub struct RuntimeCore {
     codec: Codec,
     sup: Supervisor,
-    inbox: Vec<Stamped>,
     commands: Vec<StampedCommand>,
+    /// Sensor inputs ingested since the last tick, and the newest encoder arrival among them.
+    sensor_inputs_since_tick: usize,
+    newest_encoder_at: Option<Duration>,
     counter: u8,
     stats: CoreStats,
     rejects_seen: u64,
@@ -69,7 +71,8 @@ impl RuntimeCore {
         Self {
             codec,
             sup,
-            inbox: Vec::with_capacity(256),
+            sensor_inputs_since_tick: 0,
+            newest_encoder_at: None,
             commands: Vec::with_capacity(8),
             counter: 0,
             stats: CoreStats::default(),
@@ -90,7 +93,9 @@ impl RuntimeCore {
         self.stats
     }
 
-    /// Decodes a received frame stamped `at` (runtime clock) and queues it for the next tick.
+    /// Decodes a received frame stamped `at` (runtime clock): a sensor input goes into the
+    /// estimator at once (so the tick's work is the controller only), a command is queued for
+    /// the next tick.
     /// A kernel stamp can precede the last tick (the frame arrived while that tick computed);
     /// it is moved up to the tick, since the estimator has already been advanced to it.
     pub fn on_frame(&mut self, f: &RawFrame, at: Duration) {
@@ -106,7 +111,11 @@ impl RuntimeCore {
         match self.codec.decode(f, at) {
             Ok(Decoded::Sensor(input)) => {
                 self.stats.sensor_inputs += 1;
-                self.inbox.push(Stamped {
+                self.sensor_inputs_since_tick += 1;
+                if matches!(input, SensorInput::Encoder { .. }) {
+                    self.newest_encoder_at = Some(at);
+                }
+                self.sup.ingest(&Stamped {
                     received_at: at,
                     input,
                 });
@@ -126,20 +135,14 @@ impl RuntimeCore {
         }
     }
 
-    /// One control tick at `now`: steps the supervisor on everything received since the last
-    /// tick and encodes the setpoint (rolling counter + CRC) and status frames.
+    /// One control tick at `now`: steps the supervisor (its inputs since the last tick are
+    /// already in) and encodes the setpoint (rolling counter + CRC) and status frames.
     pub fn tick(&mut self, now: Duration) -> Tick {
         self.stats.ticks += 1;
         self.last_tick = self.last_tick.max(now);
-        let newest_encoder_at = self
-            .inbox
-            .iter()
-            .filter(|s| matches!(s.input, SensorInput::Encoder { .. }))
-            .map(|s| s.received_at)
-            .max();
-        let inputs = self.inbox.len() + self.commands.len();
-        let out = self.sup.step_with(now, &self.inbox, &self.commands);
-        self.inbox.clear();
+        let newest_encoder_at = self.newest_encoder_at.take();
+        let inputs = std::mem::take(&mut self.sensor_inputs_since_tick) + self.commands.len();
+        let out = self.sup.step_with(now, &[], &self.commands);
         self.commands.clear();
         let mut faults = out.faults;
         let rejects = self.stats.rejected + self.stats.unknown_id;

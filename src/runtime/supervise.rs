@@ -1,8 +1,8 @@
 //! The async loop of `benthic run`: one task, `select!`ing the fixed-rate control tick against
 //! the self-healing CAN link. Each tick steps the [`RuntimeCore`] and sends the motor setpoint
 //! (first: it has the lower id and the tighter deadline) and the status heartbeat; between ticks
-//! frames are decoded into the core's inbox, stamped with the kernel's receive time mapped onto
-//! the injected clock (or the clock's time of reading).
+//! frames are decoded and fed to the estimator as they arrive, stamped with the kernel's receive
+//! time mapped onto the injected clock (or the clock's time of reading).
 //!
 //! Single-threaded on purpose: the core is one state machine, the MPC solve is short against the
 //! period, and the kernel timestamps keep arrival times exact while the tick computes.

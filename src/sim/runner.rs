@@ -64,7 +64,11 @@ pub struct RunResult {
     pub correction: bool,
     pub cycles: usize,
     pub tracking: TrackingMetrics,
+    /// The control tick (`Supervisor::step_with`): advance the estimator to the tick, watchdogs,
+    /// modes and the controller.
     pub timing: TimingStats,
+    /// Sensor inputs into the estimator as they arrive (between ticks), summed per cycle.
+    pub ingest: TimingStats,
     pub counters: InputCounters,
     pub final_mode: Mode,
     pub iterations_median: f64,
@@ -140,6 +144,18 @@ pub fn run_closed_loop(
     let mut inbox: Vec<Stamped> = Vec::with_capacity(512);
     let mut now = Duration::ZERO;
     sensors.poll(now, plant.state(), &mut inbox);
+    // Inputs go into the estimator as they arrive, as in `benthic run`; the tick then only
+    // finishes the estimate and runs the controller. Timed apart, so that both are reported.
+    let mut ingest_s = 0.0;
+    let ingest = |sup: &mut Supervisor, inbox: &mut Vec<Stamped>, acc: &mut f64| {
+        let t0 = clock.now();
+        for s in inbox.drain(..) {
+            sup.ingest(&s);
+        }
+        *acc += clock.now().saturating_sub(t0).as_secs_f64();
+    };
+    ingest(&mut sup, &mut inbox, &mut ingest_s);
+    let mut ingest_times = Vec::with_capacity(scenario.cycles + 1);
     let mut records = Vec::with_capacity(scenario.cycles + 1);
     let mut step_times = Vec::with_capacity(scenario.cycles + 1);
     let mut iterations = Vec::with_capacity(scenario.cycles + 1);
@@ -147,9 +163,8 @@ pub fn run_closed_loop(
     let mut min_clearance: Option<f64> = None;
     for cycle in 0..=scenario.cycles {
         let t0 = clock.now();
-        let out = sup.step(now, &inbox);
+        let out = sup.step(now, &[]);
         let step_s = clock.now().saturating_sub(t0).as_secs_f64();
-        inbox.clear();
         let truth = plant.state().pose;
         let reference = sup.reference().pose(cycle);
         let iters = out.control.as_ref().map_or(0, |c| c.iterations);
@@ -157,6 +172,7 @@ pub fn run_closed_loop(
         // Cycle `cycles` only closes the books: its command would act after the run.
         if cycle < scenario.cycles {
             step_times.push(step_s);
+            ingest_times.push(std::mem::take(&mut ingest_s));
             iterations.push(f64::from(iters));
         }
         records.push(CycleRecord {
@@ -185,6 +201,7 @@ pub fn run_closed_loop(
             plant.step(out.setpoints, dt_s);
             now += SUBSTEP;
             sensors.poll(now, plant.state(), &mut inbox);
+            ingest(&mut sup, &mut inbox, &mut ingest_s);
             let p = plant.state().pose;
             for o in &scenario.obstacles {
                 let c = footprint_clearance(
@@ -207,6 +224,7 @@ pub fn run_closed_loop(
         cycles: scenario.cycles,
         tracking: TrackingMetrics::from_deviations(&devs),
         timing: TimingStats::from_samples(&step_times),
+        ingest: TimingStats::from_samples(&ingest_times),
         counters: sup.counters(),
         final_mode,
         iterations_median: crate::metrics::percentile_sorted(&iterations, 50.0),

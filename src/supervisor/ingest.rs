@@ -18,7 +18,10 @@ impl Supervisor {
         }
     }
 
-    pub(super) fn ingest(&mut self, s: &Stamped) {
+    /// Takes in one sensor input as it arrives: the estimator runs at sensor rate, so the
+    /// control tick (`step_with`) only advances it to the tick time and runs the controller.
+    /// Feeding inputs here one by one or all at once to `step_with` gives the same result.
+    pub fn ingest(&mut self, s: &Stamped) {
         let t = s.received_at;
         match s.input {
             SensorInput::Encoder {

@@ -33,20 +33,31 @@ fn scenario() -> Scenario {
 }
 
 fn rig(safety: Option<SafetyConfig>) -> Rig {
+    rig_with(ControllerChoice::MpcKf, safety)
+}
+
+fn supervisor(controller: ControllerChoice) -> Supervisor {
     let s = scenario();
     let reference = s.reference().expect("reference");
     let u0 = reference.input(0);
     let cfg = SupervisorConfig {
         vehicle: s.vehicle,
         period: s.period,
-        controller: ControllerChoice::MpcKf,
+        controller,
         correction: true,
         mpc: s.mpc.clone(),
         nmpc: s.nmpc.clone(),
         limits: s.input_limits(),
         estimator: s.estimator,
     };
-    let mut sup = Supervisor::new(cfg, reference, Calibration::paper_2024(), u0).expect("builds");
+    Supervisor::new(cfg, reference, Calibration::paper_2024(), u0).expect("builds")
+}
+
+fn rig_with(controller: ControllerChoice, safety: Option<SafetyConfig>) -> Rig {
+    let s = scenario();
+    let reference = s.reference().expect("reference");
+    let u0 = reference.input(0);
+    let mut sup = supervisor(controller);
     if let Some(c) = safety {
         sup = sup.with_safety(&c).expect("valid safety");
     }
@@ -416,4 +427,31 @@ fn hold_cycle_is_the_next_segment_end() {
     assert_eq!(hold_cycle(&[10, 20], 15), 20);
     assert_eq!(hold_cycle(&[10, 20], 25), 25);
     assert_eq!(hold_cycle(&[], 7), 7);
+}
+
+/// `benthic run` feeds each sensor input to the estimator as its frame arrives and ticks with
+/// none; the simulator used to hand them over in a batch at the tick. Both must give the same
+/// outputs bit for bit, with every filter (the 8-state one of `mpc-akf-d` included).
+#[test]
+fn inputs_fed_as_they_arrive_give_the_same_ticks_as_a_batch() {
+    for controller in [ControllerChoice::MpcAkf, ControllerChoice::MpcAkfD] {
+        let mut r = rig_with(controller, None);
+        let mut online = supervisor(controller);
+        let mut fed = 0;
+        for tick in 0..150 {
+            let now = r.now;
+            let batch = r.tick(&[], &all);
+            for s in &r.delivered[fed..] {
+                online.ingest(s);
+            }
+            fed = r.delivered.len();
+            let one_by_one = online.step_with(now, &[], &[]);
+            assert_eq!(batch.setpoints, one_by_one.setpoints, "{controller:?} tick {tick}");
+            assert_eq!(batch.estimate, one_by_one.estimate, "{controller:?} tick {tick}");
+            assert_eq!(batch.mode, one_by_one.mode, "{controller:?} tick {tick}");
+            assert_eq!(batch.disturbance, one_by_one.disturbance);
+        }
+        assert!(matches!(r.sup.modes.mode(), Mode::Tracking), "{controller:?}");
+        assert!(fed > 150 * 10, "{fed} inputs");
+    }
 }
