@@ -4,6 +4,9 @@
 #   scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET...]     (default 10 s, every target)
 # The machine has only the stable toolchain: RUSTC_BOOTSTRAP=1 lets it take the -Z sanitizer
 # flags cargo-fuzz passes. cargo-fuzz itself is installed from crates.io if missing.
+# FUZZ_SANITIZER=none (CI) builds without AddressSanitizer: faster to build and run, and safe
+# Rust needs it only for the dependencies' unsafe code; by hand the default is address.
+# Each target starts from the committed seeds in fuzz/seeds/<target>/ plus its local corpus.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${1:-10}
@@ -17,11 +20,13 @@ if [ ${#targets[@]} -eq 0 ]; then
   for f in fuzz/fuzz_targets/*.rs; do targets+=("$(basename "$f" .rs)"); done
 fi
 cd fuzz
-cargo fuzz build -O
+san=${FUZZ_SANITIZER:-address}
+cargo fuzz build -O -s "$san"
 for t in "${targets[@]}"; do
   mkdir -p "corpus/$t"
+  if [ -d "seeds/$t" ]; then cp -n seeds/"$t"/* "corpus/$t/" 2>/dev/null || true; fi
   log=$(mktemp)
-  if ! cargo fuzz run -O "$t" "corpus/$t" -- -max_total_time="$secs" -print_final_stats=1 >"$log" 2>&1; then
+  if ! cargo fuzz run -O -s "$san" "$t" "corpus/$t" -- -max_total_time="$secs" -print_final_stats=1 >"$log" 2>&1; then
     tail -40 "$log" >&2
     echo "scripts/fuzz.sh: $t FAILED (crash input in fuzz/artifacts/$t/)" >&2
     exit 1

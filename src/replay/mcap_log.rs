@@ -88,6 +88,12 @@ fn records_in(buf: &[u8]) -> (Vec<(u8, &[u8])>, usize) {
 type OnMessage<'f> = dyn FnMut(&Scan<'_>, RawMessage<'_>) -> Result<(), ReplayError> + 'f;
 
 fn parse<'b>(op: u8, b: &'b [u8], path: &Path) -> Result<Record<'b>, ReplayError> {
+    if !super::mcap_bounds::lengths_fit(op, b) {
+        return Err(bad(
+            path,
+            format!("record {op:#04x}: a length field runs past the record"),
+        ));
+    }
     mcap::read::parse_record(op, b).map_err(|e| bad(path, format!("record {op:#04x}: {e}")))
 }
 
@@ -127,7 +133,7 @@ fn on_record(
             let inner: Cow<'_, [u8]> = match header.compression.as_str() {
                 "" => data,
                 "zstd" => Cow::Owned(
-                    zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                    super::mcap_bounds::decompress_zstd(&data, header.uncompressed_size)
                         .map_err(|e| bad(path, format!("damaged zstd chunk: {e}")))?,
                 ),
                 other => {
@@ -239,7 +245,25 @@ pub fn frame_of(data: &[u8]) -> Option<RawFrame> {
 
 /// Reads one recording (all its parts, in order) into a [`Log`].
 pub fn read(paths: &[PathBuf]) -> Result<Log, ReplayError> {
-    let mut log = Log {
+    let mut log = empty_log(paths);
+    for path in paths {
+        let buf = super::read_bytes(path)?;
+        read_part(&mut log, &buf, path)?;
+    }
+    Ok(log)
+}
+
+/// Parses one recording part held in memory (`origin` names it in errors): the reader path of
+/// `benthic replay` without the file system, for tests and the fuzzer. Never panics on any
+/// input; a damaged file is an error or a [`Loss`].
+pub fn from_bytes(buf: &[u8], origin: &Path) -> Result<Log, ReplayError> {
+    let mut log = empty_log(&[origin.to_path_buf()]);
+    read_part(&mut log, buf, origin)?;
+    Ok(log)
+}
+
+fn empty_log(paths: &[PathBuf]) -> Log {
+    Log {
         format: Format::Mcap,
         files: paths.to_vec(),
         recipe: None,
@@ -249,67 +273,67 @@ pub fn read(paths: &[PathBuf]) -> Result<Log, ReplayError> {
         time_scale: 1.0,
         messages: 0,
         losses: Vec::new(),
-    };
-    for path in paths {
-        let buf = super::read_bytes(path)?;
-        let mut ids: Option<[Option<u16>; 3]> = None;
-        let (events, outputs, messages) = (&mut log.events, &mut log.outputs, &mut log.messages);
-        let s = scan_with(&buf, path, &mut |scan, m| {
-            *messages += 1;
-            // Channels come before their messages; look the three up once they are known.
-            let [rx, tick, tx] = *ids.get_or_insert_with(|| {
-                let id = |topic: &str| {
-                    scan.channels
-                        .values()
-                        .find(|c| c.topic == topic)
-                        .map(|c| c.id)
-                };
-                [
-                    id(channels::CAN_RX.topic),
-                    id(channels::TICKS.topic),
-                    id(channels::CAN_TX.topic),
-                ]
-            });
-            let at = Duration::from_nanos(m.log_time);
-            let id = Some(m.channel_id);
-            if id == rx {
-                if let Some(frame) = frame_of(&m.data) {
-                    events.push(Event::Rx { frame, at });
-                }
-            } else if id == tick {
-                events.push(Event::Tick { now: at });
-                outputs.push(TickOutputs::default());
-            } else if id == tx
-                && let (Some(f), Some(last)) = (frame_of(&m.data), outputs.last_mut())
-            {
-                match f.id {
-                    0x020 => last.setpoint = Some(f),
-                    0x200 => last.status = Some(f),
-                    _ => {}
-                }
-            } else if !scan.channels.contains_key(&m.channel_id) {
-                return Err(bad(
-                    path,
-                    format!("message on unknown channel {}", m.channel_id),
-                ));
+    }
+}
+
+fn read_part(log: &mut Log, buf: &[u8], path: &Path) -> Result<(), ReplayError> {
+    let mut ids: Option<[Option<u16>; 3]> = None;
+    let (events, outputs, messages) = (&mut log.events, &mut log.outputs, &mut log.messages);
+    let s = scan_with(buf, path, &mut |scan, m| {
+        *messages += 1;
+        // Channels come before their messages; look the three up once they are known.
+        let [rx, tick, tx] = *ids.get_or_insert_with(|| {
+            let id = |topic: &str| {
+                scan.channels
+                    .values()
+                    .find(|c| c.topic == topic)
+                    .map(|c| c.id)
+            };
+            [
+                id(channels::CAN_RX.topic),
+                id(channels::TICKS.topic),
+                id(channels::CAN_TX.topic),
+            ]
+        });
+        let at = Duration::from_nanos(m.log_time);
+        let id = Some(m.channel_id);
+        if id == rx {
+            if let Some(frame) = frame_of(&m.data) {
+                events.push(Event::Rx { frame, at });
             }
-            Ok(())
-        })?;
-        if log.recipe.is_none()
-            && let Some(m) = s.metadata.iter().find(|m| m.name == RECIPE_METADATA)
+        } else if id == tick {
+            events.push(Event::Tick { now: at });
+            outputs.push(TickOutputs::default());
+        } else if id == tx
+            && let (Some(f), Some(last)) = (frame_of(&m.data), outputs.last_mut())
         {
-            log.node = m.metadata.get("node").cloned();
-            if let Some(r) = m.metadata.get("recipe").filter(|r| !r.is_empty()) {
-                let recipe = RunRecipe::from_json(r)?;
-                log.time_scale = recipe.time_scale;
-                log.recipe = Some(recipe);
+            match f.id {
+                0x020 => last.setpoint = Some(f),
+                0x200 => last.status = Some(f),
+                _ => {}
             }
+        } else if !scan.channels.contains_key(&m.channel_id) {
+            return Err(bad(
+                path,
+                format!("message on unknown channel {}", m.channel_id),
+            ));
         }
-        if let Some(l) = s.loss {
-            log.losses.push((path.clone(), l));
+        Ok(())
+    })?;
+    if log.recipe.is_none()
+        && let Some(m) = s.metadata.iter().find(|m| m.name == RECIPE_METADATA)
+    {
+        log.node = m.metadata.get("node").cloned();
+        if let Some(r) = m.metadata.get("recipe").filter(|r| !r.is_empty()) {
+            let recipe = RunRecipe::from_json(r)?;
+            log.time_scale = recipe.time_scale;
+            log.recipe = Some(recipe);
         }
     }
-    Ok(log)
+    if let Some(l) = s.loss {
+        log.losses.push((path.to_path_buf(), l));
+    }
+    Ok(())
 }
 
 /// What `--recover` wrote.

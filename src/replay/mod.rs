@@ -6,6 +6,7 @@
 
 pub mod candump_log;
 pub mod driver;
+pub mod mcap_bounds;
 pub mod mcap_log;
 pub mod onto;
 

@@ -27,6 +27,8 @@ pub struct InProcLoop {
     period: Duration,
     to_core: Vec<RawFrame>,
     back: Vec<RawFrame>,
+    /// Foreign frames for the next step (fault injection, fuzzing).
+    injected: Vec<RawFrame>,
     done_ticks: u32,
     ticks: u64,
     max_ticks: u64,
@@ -60,6 +62,7 @@ impl InProcLoop {
             period,
             to_core: Vec::with_capacity(64),
             back: Vec::with_capacity(64),
+            injected: Vec::new(),
             done_ticks: 0,
             ticks: 0,
             // Room for the start (pose acquisition) and the final stop.
@@ -102,10 +105,17 @@ impl InProcLoop {
         self.done_ticks >= DONE_TICKS || self.ticks >= self.max_ticks
     }
 
+    /// Frames another node puts on the bus: received by the core in the next step, after the
+    /// vehicle's.
+    pub fn inject(&mut self, frames: &[RawFrame]) {
+        self.injected.extend_from_slice(frames);
+    }
+
     /// One 10 ms step (see the module doc).
     pub fn step(&mut self, rec: &mut dyn Recorder) {
         let now = self.now;
         self.sim.advance(now, &mut self.to_core);
+        self.to_core.append(&mut self.injected);
         for f in self.to_core.drain(..) {
             rec.rx(&f, now);
             self.core.on_frame(&f, now);

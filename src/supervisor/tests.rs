@@ -446,12 +446,21 @@ fn inputs_fed_as_they_arrive_give_the_same_ticks_as_a_batch() {
             }
             fed = r.delivered.len();
             let one_by_one = online.step_with(now, &[], &[]);
-            assert_eq!(batch.setpoints, one_by_one.setpoints, "{controller:?} tick {tick}");
-            assert_eq!(batch.estimate, one_by_one.estimate, "{controller:?} tick {tick}");
+            assert_eq!(
+                batch.setpoints, one_by_one.setpoints,
+                "{controller:?} tick {tick}"
+            );
+            assert_eq!(
+                batch.estimate, one_by_one.estimate,
+                "{controller:?} tick {tick}"
+            );
             assert_eq!(batch.mode, one_by_one.mode, "{controller:?} tick {tick}");
             assert_eq!(batch.disturbance, one_by_one.disturbance);
         }
-        assert!(matches!(r.sup.modes.mode(), Mode::Tracking), "{controller:?}");
+        assert!(
+            matches!(r.sup.modes.mode(), Mode::Tracking),
+            "{controller:?}"
+        );
         assert!(fed > 150 * 10, "{fed} inputs");
     }
 }
