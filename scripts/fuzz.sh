@@ -2,6 +2,7 @@
 # Runs every cargo-fuzz target (fuzz/fuzz_targets/*.rs, libFuzzer) for a bounded time and
 # prints its execution count; fails on the first crash (the input is left in fuzz/artifacts/).
 #   scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET...]     (default 10 s, every target)
+#   scripts/fuzz.sh --build-only                          (build the targets, run nothing)
 # The machine has only the stable toolchain: RUSTC_BOOTSTRAP=1 lets it take the -Z sanitizer
 # flags cargo-fuzz passes. cargo-fuzz itself is installed from crates.io if missing.
 # FUZZ_SANITIZER=none (CI) builds without AddressSanitizer: faster to build and run, and safe
@@ -9,6 +10,8 @@
 # Each target starts from the committed seeds in fuzz/seeds/<target>/ plus its local corpus.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+build_only=false
+if [ "${1:-}" = --build-only ]; then build_only=true; shift; fi
 secs=${1:-10}
 shift || true
 if ! command -v cargo-fuzz >/dev/null; then
@@ -22,6 +25,7 @@ fi
 cd fuzz
 san=${FUZZ_SANITIZER:-address}
 cargo fuzz build -O -s "$san"
+if $build_only; then exit 0; fi
 for t in "${targets[@]}"; do
   mkdir -p "corpus/$t"
   if [ -d "seeds/$t" ]; then cp -n seeds/"$t"/* "corpus/$t/" 2>/dev/null || true; fi

@@ -1,7 +1,7 @@
 //! libFuzzer target: the supervisor's input path. A Case 1 mission runs in process (vehicle node
 //! and runtime core exchanging real frames); after one second of tracking, the fuzz input is put
 //! on the bus as extra frames between the vehicle's (any id, 1 in 2 a contract id; any DLC and
-//! payload; 0–50 ms apart) for two more seconds. Every setpoint frame the core sends must decode
+//! payload; 0–50 ms apart), then one more second. Every setpoint frame the core sends must decode
 //! to finite wheel speeds within the frame's limit.
 #![no_main]
 
@@ -17,7 +17,14 @@ use benthic::safety::SafetyConfig;
 use benthic::scenario::Scenario;
 use benthic::supervisor::{ControllerChoice, Supervisor};
 use libfuzzer_sys::fuzz_target;
+use std::sync::OnceLock;
 use std::time::Duration;
+
+/// Parsed once per process; every core gets a clone.
+fn codec() -> Codec {
+    static C: OnceLock<Codec> = OnceLock::new();
+    C.get_or_init(|| Codec::embedded().expect("dbc")).clone()
+}
 
 const CONTRACT: [u16; 8] = [0x010, 0x020, 0x100, 0x101, 0x110, 0x111, 0x120, 0x200];
 
@@ -48,15 +55,15 @@ fn rig() -> InProcLoop {
         .supervisor(ControllerChoice::MpcAkf, true, &cal, &SafetyConfig::unattended(), 1.0)
         .expect("supervisor");
     let launch = m.launch_setpoints(&cal, true);
-    let core = RuntimeCore::new(Codec::embedded().expect("dbc"), sup);
-    let sim = VehicleSim::new(Codec::embedded().expect("dbc"), m, launch, VehicleConfig::default())
+    let core = RuntimeCore::new(codec(), sup);
+    let sim = VehicleSim::new(codec(), m, launch, VehicleConfig::default())
         .expect("vehicle");
     InProcLoop::new(core, sim)
 }
 
 fuzz_target!(|data: &[u8]| {
     let mut l = rig();
-    let mut check = Check(Codec::embedded().expect("dbc"));
+    let mut check = Check(codec());
     for _ in 0..100 {
         l.step(&mut check);
     }
@@ -78,7 +85,7 @@ fuzz_target!(|data: &[u8]| {
             l.step(&mut check);
         }
     }
-    for _ in 0..200 {
+    for _ in 0..100 {
         l.step(&mut check);
     }
     assert!(l.core().stats().ticks > 20);

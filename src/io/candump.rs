@@ -29,6 +29,10 @@ pub enum CandumpError {
     Data { line: usize, text: String },
     #[error("line {line}: CAN FD frames are not supported")]
     Fd { line: usize },
+    #[error(
+        "line {line}: bad interface name {text:?}; expected 1–15 printable characters without '/'"
+    )]
+    Iface { line: usize, text: String },
 }
 
 /// What kind of frame a line carries.
@@ -123,11 +127,14 @@ fn parse_time(t: &str, line: usize) -> Result<Duration, CandumpError> {
         return Err(err());
     }
     let secs: u64 = sec.parse().map_err(|_| err())?;
-    let mut nanos: u32 = frac.parse().map_err(|_| err())?;
-    for _ in frac.len()..9 {
-        nanos *= 10;
+    // Microsecond resolution, as candump writes it: further digits (other writers' nanoseconds)
+    // are cut off, so that a parsed line prints back to the same time stamp.
+    let micro = &frac[..frac.len().min(6)];
+    let mut micros: u32 = micro.parse().map_err(|_| err())?;
+    for _ in micro.len()..6 {
+        micros *= 10;
     }
-    Ok(Duration::new(secs, nanos))
+    Ok(Duration::new(secs, micros * 1000))
 }
 
 fn parse_frame(s: &str, line: usize) -> Result<LogFrame, CandumpError> {
@@ -231,6 +238,13 @@ pub fn parse_line(text: &str, line: usize) -> Result<Option<LogLine>, CandumpErr
     };
     if parts.next().is_some() {
         return Err(shape());
+    }
+    // Linux interface names: at most IFNAMSIZ − 1 = 15 bytes, no '/', no whitespace.
+    if iface.len() > 15 || !iface.bytes().all(|b| b.is_ascii_graphic() && b != b'/') {
+        return Err(CandumpError::Iface {
+            line,
+            text: iface.to_string(),
+        });
     }
     Ok(Some(LogLine {
         time: parse_time(ts, line)?,

@@ -153,3 +153,21 @@ proptest! {
         let _ = parse_line(&s, 1);
     }
 }
+
+/// Found by the `candump` fuzz target: a line with a nanosecond time stamp and control bytes in
+/// the interface name parsed, but printed back to a different line.
+#[test]
+fn fuzz_candump_round_trip_nanosecond_stamp_and_control_bytes_in_iface() {
+    let nanos = one("(1702000.460051615) vcan0 100#0ABEEF");
+    assert_eq!(nanos.time, Duration::new(1_702_000, 460_051_000));
+    assert_eq!(
+        one(&nanos.to_string()),
+        nanos,
+        "prints back to the same line"
+    );
+    let e = parse_line("(1702000.460051615) vca\u{3}\0\0=n5 100#0ABEEF", 4).unwrap_err();
+    assert!(matches!(e, CandumpError::Iface { line: 4, .. }), "{e}");
+    assert!(parse_line("(1.0) can/0 100#", 1).is_err());
+    assert!(parse_line("(1.0) abcdefghijklmnop 100#", 1).is_err());
+    assert!(parse_line("(1.0) abcdefghijklmno 100#", 1).is_ok());
+}

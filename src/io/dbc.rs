@@ -226,6 +226,18 @@ pub struct Codec {
     pub(crate) counters: crate::io::frame::Counters,
 }
 
+/// A clone decodes the same contract with its own reject counters, starting at zero (parsing
+/// the DBC again costs ~1 ms; tests and the fuzzer build many cores).
+impl Clone for Codec {
+    fn clone(&self) -> Self {
+        Self {
+            origin: self.origin.clone(),
+            messages: self.messages.clone(),
+            counters: crate::io::frame::Counters::default(),
+        }
+    }
+}
+
 impl Codec {
     /// The DBC shipped in `can_dbc/benthic.dbc`.
     pub fn embedded() -> Result<Self, DbcError> {
