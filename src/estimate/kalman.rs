@@ -260,7 +260,10 @@ impl<const N: usize> SparseTransition<N> {
     /// Sets F[i][k] for i ≠ k (a repeated (i, k) adds). Panics only on a programming error:
     /// more than [`MAX_TRANSITION_ENTRIES`] entries or an index out of range.
     pub fn set(&mut self, i: usize, k: usize, v: f64) {
-        assert!(i < N && k < N && i != k, "off-diagonal entry ({i}, {k}) of {N}×{N}");
+        assert!(
+            i < N && k < N && i != k,
+            "off-diagonal entry ({i}, {k}) of {N}×{N}"
+        );
         assert!(self.len < MAX_TRANSITION_ENTRIES, "too many entries");
         self.off[self.len] = (i, k, v);
         self.len += 1;

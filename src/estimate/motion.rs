@@ -322,7 +322,10 @@ mod tests {
     fn decay_series_matches_exp() {
         for h in [0.0, 1e-9, 3.3e-5, 1e-4, 9.99e-4, 1e-3, 0.5, 20.0] {
             let (a, b) = (decay(h), (-h).exp());
-            assert!((a - b).abs() <= 2.0 * f64::EPSILON * b, "h = {h}: {a} vs {b}");
+            assert!(
+                (a - b).abs() <= 2.0 * f64::EPSILON * b,
+                "h = {h}: {a} vs {b}"
+            );
         }
     }
 

@@ -9,6 +9,7 @@
 
 pub mod clock;
 pub mod core;
+pub mod histogram;
 pub mod inproc;
 pub mod mission;
 pub mod service;

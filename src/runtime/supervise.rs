@@ -13,6 +13,7 @@ use crate::io::socket::BusOpener;
 use crate::record::{NoRecorder, Recorder};
 use crate::runtime::clock::ScaledClock;
 use crate::runtime::core::{CoreStats, RuntimeCore};
+use crate::runtime::histogram::LatencyHistogram;
 use crate::runtime::service::{Service, ServiceSummary};
 use crate::runtime::stats::{CodecCounts, DeadlineMonitor, DeadlineStats, Percentiles};
 use crate::safety::{Mode, StopReason};
@@ -133,9 +134,9 @@ pub async fn supervise_with<O: BusOpener>(
     let mut monitor = DeadlineMonitor::new(wall_period, cfg.deadline_fraction);
     let mut ticker = tokio::time::interval(wall_period);
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
-    let mut enc_lat = Vec::with_capacity(4096);
-    let mut tick_lat = Vec::with_capacity(4096);
-    let mut step_lat = Vec::with_capacity(4096);
+    let mut enc_lat = LatencyHistogram::new();
+    let mut tick_lat = LatencyHistogram::new();
+    let mut step_lat = LatencyHistogram::new();
     let mut mode_ticks: BTreeMap<&'static str, u64> = BTreeMap::new();
     let mut done_ticks = 0u32;
     let mut ticks = 0u64;
@@ -171,10 +172,10 @@ pub async fn supervise_with<O: BusOpener>(
                 svc.after_tick(core, &t.out);
                 ticks += 1;
                 monitor.record(started - due, sent - due);
-                tick_lat.push(sent - due);
-                step_lat.push(stepped - started);
+                tick_lat.record(sent - due);
+                step_lat.record(stepped - started);
                 if let Some(e) = t.newest_encoder_at {
-                    enc_lat.push(clock.to_wall(sent_at.saturating_sub(e)));
+                    enc_lat.record(clock.to_wall(sent_at.saturating_sub(e)));
                 }
                 *mode_ticks.entry(t.out.mode.as_str()).or_default() += 1;
                 if t.out.mode == Mode::Done {
@@ -203,9 +204,9 @@ pub async fn supervise_with<O: BusOpener>(
         mode_ticks,
         deadline: monitor.stats(),
         latency: Latencies {
-            encoder_to_setpoint: Percentiles::of(&enc_lat),
-            tick_to_setpoint: Percentiles::of(&tick_lat),
-            step: Percentiles::of(&step_lat),
+            encoder_to_setpoint: enc_lat.percentiles(),
+            tick_to_setpoint: tick_lat.percentiles(),
+            step: step_lat.percentiles(),
         },
         core: core.stats(),
         codec: core.codec().stats().into(),
