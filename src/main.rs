@@ -11,6 +11,7 @@ use benthic::config::{DeployConfig, Overrides};
 use benthic::correction::Calibration;
 use benthic::io::clock::MonotonicClock;
 use benthic::report;
+use benthic::runtime::faults::FaultSpec;
 use benthic::runtime::mission::{Mission, StartMode};
 use benthic::runtime::service::Service;
 use benthic::runtime::simulate::SimulateConfig;
@@ -135,6 +136,11 @@ struct RunArgs {
     /// seconds (run clock) after the start.
     #[arg(long, hide = true)]
     inject_hang_after_s: Option<f64>,
+    /// Fault injection (test tooling, repeatable): solver-fail@START[+DURATION] makes every
+    /// controller cycle fail from START s after the first driving tick (for DURATION s), so
+    /// the fallback path runs (docs/reliability.md).
+    #[arg(long = "fault", value_name = "SPEC")]
+    faults: Vec<String>,
     /// Also write every frame received and sent as a `candump -l` log.
     #[arg(long)]
     candump: Option<PathBuf>,
@@ -147,6 +153,13 @@ struct VehicleSimArgs {
     /// Fault injection: stop sending encoder frames this many seconds after the launch.
     #[arg(long)]
     silence_encoders_after_s: Option<f64>,
+    /// Fault injection (test tooling, repeatable): KIND@START[+DURATION][=VALUE], START and
+    /// DURATION in s after the launch. KIND: encoder-silence, ins-silence, fix-outage (INS
+    /// position and USBL silent), usbl-jump (=metres east, default 10), fix-delay (USBL fixes
+    /// sent =VALUE s late, default 3: after newer INS fixes), drive-stall (the drive ignores its
+    /// setpoints). See docs/reliability.md.
+    #[arg(long = "fault", value_name = "SPEC")]
+    faults: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -422,6 +435,28 @@ fn load_calibration(path: Option<&PathBuf>) -> Result<Calibration> {
     })
 }
 
+/// `--fault` specs of `run` (`for_run`) or `vehicle-sim`; a kind of the other process is refused.
+fn fault_specs(specs: &[String], for_run: bool) -> Result<Vec<FaultSpec>> {
+    specs
+        .iter()
+        .map(|s| {
+            let f = FaultSpec::parse(s)?;
+            if f.kind.is_run_fault() != for_run {
+                let (this, other) = if for_run {
+                    ("run", "vehicle-sim")
+                } else {
+                    ("vehicle-sim", "run")
+                };
+                bail!(
+                    "--fault {s:?}: {} is a fault of `benthic {other}`, not of `{this}`",
+                    f.kind.as_str()
+                );
+            }
+            Ok(f)
+        })
+        .collect()
+}
+
 fn seconds(name: &str, s: f64) -> Result<Duration> {
     Duration::try_from_secs_f64(s)
         .map_err(|_| anyhow::anyhow!("{name} = {s} is not a valid duration in seconds"))
@@ -585,6 +620,7 @@ fn run_on_can(args: RunArgs) -> Result<()> {
             safety: cfg.safety.clone(),
             time_scale: a.time_scale,
             run,
+            faults: fault_specs(&args.faults, true)?,
         },
         codec,
         service,
@@ -612,6 +648,7 @@ fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
                     .silence_encoders_after_s
                     .map(|s| seconds("--silence-encoders-after-s", s))
                     .transpose()?,
+                faults: fault_specs(&args.faults, false)?,
                 ..VehicleConfig::default()
             },
             simulate: SimulateConfig {

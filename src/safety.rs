@@ -84,6 +84,9 @@ pub enum StopReason {
     InsTimeout,
     /// No position fix for longer than `dead_reckoning_s`.
     PositionLost,
+    /// The drive did not follow its setpoints: a measured wheel speed off the commanded one by
+    /// more than `drive_ack_tolerance_rad_s` for `drive_ack_timeout_s`.
+    DriveUnresponsive,
     /// No valid surface command for `link_timeout_s`; the current segment was finished first.
     LinkLost,
     /// Operator `Hold` (or `Standby`) request while driving.
@@ -104,7 +107,7 @@ pub enum StopKind {
 impl StopReason {
     pub fn kind(self) -> StopKind {
         match self {
-            Self::EncoderTimeout | Self::InsTimeout => StopKind::Fast,
+            Self::EncoderTimeout | Self::InsTimeout | Self::DriveUnresponsive => StopKind::Fast,
             Self::EStop => StopKind::Immediate,
             _ => StopKind::Ramp,
         }
@@ -127,6 +130,9 @@ impl StopReason {
             Self::RouteBlocked => FaultBits::ROUTE_BLOCKED,
             Self::EncoderTimeout => FaultBits::ENCODER_TIMEOUT,
             Self::InsTimeout => FaultBits::INS_TIMEOUT,
+            // The 12-bit Faults signal has no spare bit: reported as Internal, named in the log
+            // and the run's JSON.
+            Self::DriveUnresponsive => FaultBits::INTERNAL,
             Self::PositionLost => FaultBits::POSITION_STALE,
             Self::LinkLost => FaultBits::COMMAND_TIMEOUT,
             Self::EStop => FaultBits::ESTOP,
@@ -180,6 +186,11 @@ pub struct SafetyConfig {
     pub fast_stop_ticks: u32,
     /// Rolling-counter step accepted on surface commands (1 = no lost frame tolerated).
     pub counter_max_delta: u8,
+    /// Setpoint acknowledgement: while driving, a measured wheel speed (track encoder) this far
+    /// from the commanded setpoint ...
+    pub drive_ack_tolerance_rad_s: f64,
+    /// ... for this long means the drive is not following: fast stop, Fault. 0 = not watched.
+    pub drive_ack_timeout_s: f64,
 }
 
 impl Default for SafetyConfig {
@@ -194,6 +205,8 @@ impl Default for SafetyConfig {
             command_max_age_s: 2.0,
             fast_stop_ticks: 2,
             counter_max_delta: 2,
+            drive_ack_tolerance_rad_s: 2.0,
+            drive_ack_timeout_s: 1.0,
         }
     }
 }
@@ -272,6 +285,22 @@ impl SafetyConfig {
             7.0,
             "1..=7",
         )?;
+        check(
+            "safety.drive_ack_tolerance_rad_s",
+            self.drive_ack_tolerance_rad_s,
+            0.1,
+            30.0,
+            "0.1..=30 rad/s",
+        )?;
+        if self.drive_ack_timeout_s != 0.0 {
+            check(
+                "safety.drive_ack_timeout_s",
+                self.drive_ack_timeout_s,
+                0.1,
+                60.0,
+                "0 (off) or 0.1..=60 s",
+            )?;
+        }
         Ok(())
     }
 }
@@ -300,6 +329,8 @@ pub struct TickEvents {
     pub encoder_timeout: bool,
     pub ins_timeout: bool,
     pub position_lost: bool,
+    /// The drive has not followed its setpoints for `drive_ack_timeout_s`.
+    pub drive_unresponsive: bool,
     /// The surface link is lost and the segment being driven is finished.
     pub link_hold_due: bool,
     pub command: CommandEvents,
@@ -397,6 +428,8 @@ impl ModeMachine {
             Some(StopReason::EncoderTimeout)
         } else if ev.ins_timeout {
             Some(StopReason::InsTimeout)
+        } else if ev.drive_unresponsive && self.mode.is_driving() {
+            Some(StopReason::DriveUnresponsive)
         } else {
             None
         };

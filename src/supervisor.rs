@@ -26,9 +26,12 @@ use serde::{Deserialize, Serialize};
 use std::time::Duration;
 use thiserror::Error;
 
+mod ack;
+mod faults;
 mod ingest;
 mod service;
 mod watch;
+pub use faults::FailWindow;
 pub use watch::{CommandCounters, StampedCommand};
 use watch::{CommandGate, Watchdogs, hold_cycle};
 
@@ -156,6 +159,8 @@ pub struct InputCounters {
     pub solver_fallbacks: u64,
     pub solver_exhausted: u64,
     pub corrections_clamped: u64,
+    /// Ticks on which the drive was found not following its setpoints (each one a stop).
+    pub drive_unresponsive: u64,
 }
 
 /// What one tick produced.
@@ -208,6 +213,7 @@ pub struct Supervisor {
     cycle: usize,
     counters: InputCounters,
     watch: Watchdogs,
+    ack: ack::DriveAck,
     gate: CommandGate,
     /// Cycles at which route segments end (for "finish the segment, then hold").
     segment_ends: Vec<usize>,
@@ -261,6 +267,7 @@ impl Supervisor {
             cycle: 0,
             counters: InputCounters::default(),
             watch: Watchdogs::new(&SafetyConfig::unattended()),
+            ack: ack::DriveAck::new(&SafetyConfig::unattended()),
             gate: CommandGate::new(&SafetyConfig::unattended()),
             segment_ends: Vec::new(),
             link_hold_at: None,
@@ -343,6 +350,7 @@ impl Supervisor {
         }
         self.modes = ModeMachine::new(cfg.start);
         self.watch = Watchdogs::new(cfg);
+        self.ack = ack::DriveAck::new(cfg);
         self.gate = CommandGate::new(cfg);
         self.fast_stop_ticks = cfg.fast_stop_ticks;
         self.safety_start = cfg.start;
@@ -434,6 +442,10 @@ impl Supervisor {
         }
         let estimate_invalid = pose.is_some_and(|p| !p.is_finite());
         let before = self.modes.mode();
+        let drive_unresponsive = self
+            .ack
+            .check(now, before.is_driving(), self.latest.wheel_rad_s);
+        self.counters.drive_unresponsive = self.ack.trips;
         // Phase 1: commands, watchdogs and the start condition.
         let mut mode = self.modes.update(TickEvents {
             pose_available: pose.is_some()
@@ -446,6 +458,7 @@ impl Supervisor {
             encoder_timeout: watch.encoder_timeout,
             ins_timeout: watch.ins_timeout,
             position_lost: watch.position_lost,
+            drive_unresponsive,
             link_hold_due: self.link_hold_at.is_some_and(|c| self.cycle >= c),
             command,
             ..TickEvents::default()
@@ -545,6 +558,7 @@ impl Supervisor {
                 faults |= bit;
             }
         }
+        self.ack.sent(mode.is_driving().then_some([l, r]));
         StepOutput {
             cycle,
             mode,

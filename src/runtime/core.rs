@@ -31,6 +31,9 @@ pub struct CoreStats {
     pub foreign_supervisor: u64,
     pub encode_failures: u64,
     pub ticks: u64,
+    /// Ticks whose time was before the previous tick's (a clock that is not monotonic): held
+    /// at the previous tick's time.
+    pub clock_backwards: u64,
 }
 
 /// What one tick produced.
@@ -130,7 +133,14 @@ impl RuntimeCore {
     /// tick and encodes the setpoint (rolling counter + CRC) and status frames.
     pub fn tick(&mut self, now: Duration) -> Tick {
         self.stats.ticks += 1;
-        self.last_tick = self.last_tick.max(now);
+        if now < self.last_tick {
+            count_and_warn(
+                &mut self.stats.clock_backwards,
+                "tick time before the previous tick: held at the previous tick",
+            );
+        }
+        let now = now.max(self.last_tick);
+        self.last_tick = now;
         let newest_encoder_at = self
             .inbox
             .iter()
@@ -231,6 +241,9 @@ impl RuntimeCore {
     }
 }
 
+#[cfg(test)]
+#[path = "fault_core_tests.rs"]
+mod fault_tests;
 #[cfg(test)]
 #[path = "core_tests.rs"]
 mod tests;

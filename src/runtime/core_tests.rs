@@ -12,17 +12,17 @@ use crate::scenario::Scenario;
 use crate::sim::runner::SUBSTEP;
 use crate::supervisor::ControllerChoice;
 
-struct Loop {
-    core: RuntimeCore,
-    sim: VehicleSim,
-    clock: ManualClock,
-    period: Duration,
-    next_tick: Duration,
-    to_core: Vec<RawFrame>,
-    sent: Vec<RawFrame>,
+pub(super) struct Loop {
+    pub(super) core: RuntimeCore,
+    pub(super) sim: VehicleSim,
+    pub(super) clock: ManualClock,
+    pub(super) period: Duration,
+    pub(super) next_tick: Duration,
+    pub(super) to_core: Vec<RawFrame>,
+    pub(super) sent: Vec<RawFrame>,
 }
 
-fn mission(period: Option<Duration>) -> Mission {
+pub(super) fn mission(period: Option<Duration>) -> Mission {
     let mut s = Scenario::builtin("case1").expect("builtin");
     if period.is_some() {
         s.mpc.np = 20;
@@ -31,7 +31,7 @@ fn mission(period: Option<Duration>) -> Mission {
     Mission::new(s, period, StartMode::Flying).expect("mission")
 }
 
-fn rig(period: Option<Duration>, safety: SafetyConfig) -> Loop {
+pub(super) fn rig(period: Option<Duration>, safety: SafetyConfig) -> Loop {
     let m = mission(period);
     let cal = Calibration::paper_2024();
     let sup = m
@@ -52,7 +52,7 @@ fn rig(period: Option<Duration>, safety: SafetyConfig) -> Loop {
 
 impl Loop {
     /// Advances 10 ms: the vehicle integrates and sends, the core receives, and ticks when due.
-    fn step(&mut self) -> Option<Tick> {
+    pub(super) fn step(&mut self) -> Option<Tick> {
         let now = self.clock.now();
         self.sim.advance(now, &mut self.to_core);
         for f in self.to_core.drain(..) {
@@ -75,7 +75,7 @@ impl Loop {
         tick
     }
 
-    fn ticks(&mut self, n: usize) -> Vec<Tick> {
+    pub(super) fn ticks(&mut self, n: usize) -> Vec<Tick> {
         let mut out = Vec::new();
         while out.len() < n {
             out.extend(self.step());
@@ -83,7 +83,7 @@ impl Loop {
         out
     }
 
-    fn setpoint(&self, f: &RawFrame) -> MotorSetpoint {
+    pub(super) fn setpoint(&self, f: &RawFrame) -> MotorSetpoint {
         match self.core.codec().decode(f, Duration::ZERO) {
             Ok(Decoded::Setpoint(s)) => s,
             other => panic!("not a setpoint: {other:?}"),

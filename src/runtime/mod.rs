@@ -9,6 +9,7 @@
 
 pub mod clock;
 pub mod core;
+pub mod faults;
 pub mod histogram;
 pub mod inproc;
 pub mod mission;
@@ -57,6 +58,8 @@ pub struct RunOptions {
     pub safety: SafetyConfig,
     pub time_scale: f64,
     pub run: RunConfig,
+    /// Fault injection (`--fault solver-fail@…`; test tooling).
+    pub faults: Vec<faults::FaultSpec>,
 }
 
 /// Everything `benthic vehicle-sim` needs.
@@ -141,13 +144,16 @@ pub fn run_supervisor_with(
 ) -> Result<RunSummary, RuntimeError> {
     check_iface(&opts.iface)?;
     check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
-    let sup = opts.mission.supervisor(
-        opts.controller,
-        opts.correction,
-        &opts.calibration,
-        &opts.safety,
-        opts.time_scale,
-    )?;
+    let sup = opts
+        .mission
+        .supervisor(
+            opts.controller,
+            opts.correction,
+            &opts.calibration,
+            &opts.safety,
+            opts.time_scale,
+        )?
+        .with_failing_controller(faults::fail_windows(&opts.faults, opts.mission.period()));
     let mut core = core::RuntimeCore::new(codec, sup);
     let rt = runtime()?;
     Ok(rt.block_on(async {

@@ -18,6 +18,7 @@ use crate::io::dbc::Codec;
 use crate::io::frame::{CounterGuard, Decoded, RawFrame, StatusMode};
 use crate::metrics::{Deviation, TrackingMetrics};
 use crate::model::WheelSpeeds;
+use crate::runtime::faults::{self, FaultKind, FaultSpec};
 use crate::runtime::mission::{Mission, StartMode};
 use crate::sim::plant::Plant;
 use crate::sim::runner::SUBSTEP;
@@ -33,6 +34,8 @@ pub struct VehicleConfig {
     pub setpoint_timeout_periods: f64,
     /// Fault injection: stop sending encoder frames this long after the launch.
     pub silence_encoders_after: Option<Duration>,
+    /// Fault injection (`--fault`), on the plant's clock (time since the launch).
+    pub faults: Vec<FaultSpec>,
 }
 
 impl Default for VehicleConfig {
@@ -40,6 +43,7 @@ impl Default for VehicleConfig {
         Self {
             setpoint_timeout_periods: 2.5,
             silence_encoders_after: None,
+            faults: Vec::new(),
         }
     }
 }
@@ -55,6 +59,12 @@ pub struct VehicleStats {
     pub encode_failures: u64,
     pub usbl_fixes: u64,
     pub skipped_samples: u64,
+    /// Fault injection: frames withheld (attitude, fixes), USBL fixes displaced or delayed,
+    /// substeps in which the drive ignored its setpoint.
+    pub fault_frames_suppressed: u64,
+    pub fault_usbl_jumped: u64,
+    pub fault_fixes_delayed: u64,
+    pub fault_drive_stalled_substeps: u64,
 }
 
 pub struct VehicleSim {
@@ -82,6 +92,8 @@ pub struct VehicleSim {
     last_status: Option<StatusMode>,
     stats: VehicleStats,
     scratch: Vec<Stamped>,
+    /// Delayed sensor inputs (`fix-delay`) and the clock time they are released at.
+    delayed: Vec<(Duration, SensorInput)>,
 }
 
 fn plant_at(m: &Mission, wheels: WheelSpeeds) -> Result<Plant, SimError> {
@@ -143,6 +155,7 @@ impl VehicleSim {
             last_status: None,
             stats: VehicleStats::default(),
             scratch: Vec::with_capacity(64),
+            delayed: Vec::with_capacity(8),
             mission,
         })
     }
@@ -216,6 +229,12 @@ impl VehicleSim {
         };
         while self.local + SUBSTEP <= target {
             if moving {
+                let stalled =
+                    faults::active(&self.cfg.faults, FaultKind::DriveStall, self.local).is_some();
+                if stalled {
+                    self.stats.fault_drive_stalled_substeps += 1;
+                }
+                let u = if stalled { WheelSpeeds::ZERO } else { u };
                 self.plant.step(u, SUBSTEP.as_secs_f64());
             }
             self.local += SUBSTEP;
@@ -231,25 +250,95 @@ impl VehicleSim {
             .cfg
             .silence_encoders_after
             .filter(|_| self.t0.is_some());
-        for s in self.scratch.drain(..) {
+        let mut scratch = std::mem::take(&mut self.scratch);
+        for s in scratch.drain(..) {
             if let SensorInput::Encoder { .. } = s.input
                 && silence_from.is_some_and(|t| s.received_at >= t)
             {
                 self.stats.encoder_frames_suppressed += 1;
                 continue;
             }
-            let input = shift(s.input, origin);
-            match self.codec.encode_sensor(&input, now) {
-                Ok(f) => {
-                    self.stats.frames_built += 1;
-                    out.push(f);
-                }
-                Err(_) => self.stats.encode_failures += 1,
+            let Some(input) = self.inject(s, self.t0.is_some()) else {
+                continue;
+            };
+            let input = shift(input, origin);
+            if let Some(delay) = self.delay_of(&input, s.received_at) {
+                self.stats.fault_fixes_delayed += 1;
+                self.delayed.push((now + delay, input));
+                continue;
+            }
+            self.encode(&input, now, out);
+        }
+        self.scratch = scratch;
+        let mut i = 0;
+        while i < self.delayed.len() {
+            if self.delayed[i].0 <= now {
+                let (_, input) = self.delayed.swap_remove(i);
+                self.encode(&input, now, out);
+            } else {
+                i += 1;
             }
         }
         let c = self.sensors.counters();
         self.stats.usbl_fixes = c.usbl_fixes;
         self.stats.skipped_samples = c.skipped_samples;
+    }
+
+    fn encode(&mut self, input: &SensorInput, now: Duration, out: &mut Vec<RawFrame>) {
+        match self.codec.encode_sensor(input, now) {
+            Ok(f) => {
+                self.stats.frames_built += 1;
+                out.push(f);
+            }
+            Err(_) => self.stats.encode_failures += 1,
+        }
+    }
+
+    /// Applies the silence and outlier faults to one sensor sample (plant time `s.received_at`):
+    /// `None` if it is withheld.
+    fn inject(&mut self, s: Stamped, launched: bool) -> Option<SensorInput> {
+        if !launched || self.cfg.faults.is_empty() {
+            return Some(s.input);
+        }
+        let on = |k| faults::active(&self.cfg.faults, k, s.received_at);
+        let silenced = match s.input {
+            SensorInput::Encoder { .. } => on(FaultKind::EncoderSilence).is_some(),
+            SensorInput::InsAttitude { .. } => on(FaultKind::InsSilence).is_some(),
+            SensorInput::InsPosition { .. } | SensorInput::UsblFix { .. } => {
+                on(FaultKind::FixOutage).is_some()
+            }
+        };
+        if silenced {
+            self.stats.fault_frames_suppressed += 1;
+            return None;
+        }
+        if let SensorInput::UsblFix {
+            east_m,
+            north_m,
+            sigma_m,
+            valid_at,
+        } = s.input
+            && let Some(j) = on(FaultKind::UsblJump)
+        {
+            let jump = j.value.unwrap_or(10.0);
+            self.stats.fault_usbl_jumped += 1;
+            return Some(SensorInput::UsblFix {
+                east_m: east_m + jump,
+                north_m,
+                sigma_m,
+                valid_at,
+            });
+        }
+        Some(s.input)
+    }
+
+    /// The hold-back of a USBL fix produced at plant time `t` under `fix-delay`.
+    fn delay_of(&self, input: &SensorInput, t: Duration) -> Option<Duration> {
+        if !matches!(input, SensorInput::UsblFix { .. }) || self.t0.is_none() {
+            return None;
+        }
+        let f = faults::active(&self.cfg.faults, FaultKind::FixDelay, t)?;
+        Some(Duration::from_secs_f64(f.value.unwrap_or(3.0)))
     }
 
     fn launch(&mut self, now: Duration, out: &mut Vec<RawFrame>) {
