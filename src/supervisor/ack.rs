@@ -38,7 +38,7 @@ impl DriveAck {
             return false;
         };
         let off = (cmd[0] - l).abs().max((cmd[1] - r).abs());
-        if !(off > self.tolerance_rad_s) {
+        if off <= self.tolerance_rad_s {
             self.diverging_since = None;
             return false;
         }

@@ -13,7 +13,9 @@
 //! with slack for scheduling under emulation, never latencies.
 
 mod codec;
+mod faults;
 mod harness;
+mod inject;
 mod replay;
 mod service;
 
