@@ -128,11 +128,27 @@ impl SocketCanBus {
     /// Opens `iface` (which must exist and be up), subscribes to error frames and asks for
     /// kernel receive timestamps.
     pub fn open(iface: &str) -> io::Result<Self> {
+        Self::open_filtered(iface, &[])
+    }
+
+    /// As [`Self::open`], with the kernel delivering only standard frames of `ids`
+    /// (`CAN_RAW_FILTER`; empty: every id): a flood of other ids never reaches the process,
+    /// so it cannot crowd the sensor frames out of the socket queue or cost a wake-up each.
+    pub fn open_filtered(iface: &str, ids: &[u16]) -> io::Result<Self> {
         if !interface_is_up(iface)? {
             return Err(io::Error::from_raw_os_error(ENETDOWN));
         }
         let sock = CanSocket::open(iface)?;
         sock.set_error_filter(err_class::ALL)?;
+        if !ids.is_empty() {
+            // Exact standard id: the mask covers the 11 id bits and the EFF and RTR flags.
+            let mask = 0x7FF | 0x8000_0000 | 0x4000_0000;
+            let filters: Vec<socketcan::CanFilter> = ids
+                .iter()
+                .map(|&id| socketcan::CanFilter::new(u32::from(id), mask))
+                .collect();
+            sock.set_filters(&filters)?;
+        }
         let timestamps = match sock.set_recv_timestamp(true) {
             Ok(()) => true,
             Err(e) => {
@@ -174,12 +190,14 @@ impl CanBus for SocketCanBus {
 #[derive(Debug, Clone)]
 pub struct SocketCanOpener {
     pub iface: String,
+    /// Ids the kernel delivers (the DBC's); empty: every id.
+    pub ids: Vec<u16>,
 }
 
 impl BusOpener for SocketCanOpener {
     type Bus = SocketCanBus;
     fn open(&mut self) -> io::Result<SocketCanBus> {
-        SocketCanBus::open(&self.iface)
+        SocketCanBus::open_filtered(&self.iface, &self.ids)
     }
     fn name(&self) -> &str {
         &self.iface

@@ -93,6 +93,11 @@ pub fn check_iface(iface: &str) -> Result<(), RuntimeError> {
     }
 }
 
+/// The ids of the DBC contract: the only ones the kernel hands the runtime's sockets.
+pub fn contract_ids(codec: &Codec) -> Vec<u16> {
+    codec.messages().iter().map(|m| m.id).collect()
+}
+
 fn runtime() -> Result<tokio::runtime::Runtime, RuntimeError> {
     tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -154,6 +159,7 @@ pub fn run_supervisor_with(
             opts.time_scale,
         )?
         .with_failing_controller(faults::fail_windows(&opts.faults, opts.mission.period()));
+    let ids = contract_ids(&codec);
     let mut core = core::RuntimeCore::new(codec, sup);
     let rt = runtime()?;
     Ok(rt.block_on(async {
@@ -161,6 +167,7 @@ pub fn run_supervisor_with(
         let mut link = Link::new(
             SocketCanOpener {
                 iface: opts.iface.clone(),
+                ids,
             },
             opts.run.link,
         );
@@ -192,13 +199,16 @@ pub fn run_vehicle_recorded(
     let launch = opts
         .mission
         .launch_setpoints(&opts.calibration, opts.correction);
-    let mut sim = VehicleSim::new(Codec::embedded()?, opts.mission, launch, opts.vehicle)?;
+    let codec = Codec::embedded()?;
+    let ids = contract_ids(&codec);
+    let mut sim = VehicleSim::new(codec, opts.mission, launch, opts.vehicle)?;
     let rt = runtime()?;
     Ok(rt.block_on(async {
         let clock = ScaledClock::new(opts.time_scale);
         let mut link = Link::new(
             SocketCanOpener {
                 iface: opts.iface.clone(),
+                ids,
             },
             crate::io::link::LinkConfig::default(),
         );

@@ -237,24 +237,18 @@ fn unknown_id_flood_at_10k_frames_per_second_misses_no_deadline_and_grows_no_mem
     );
     let unknown = r["core"]["unknown_id"].as_u64().expect("n");
     eprintln!(
-        "flood over vcan: {sent} unknown-id frames in 10 s ({refused} refused by the sender's socket), {unknown} counted by run; {ticks} ticks, overruns {over}, missed {missed}; VmRSS {rss0} -> {rss1} KiB; tick->setpoint p99 {:.0} us",
+        "flood over vcan: {sent} unknown-id frames in 10 s ({refused} refused by the sender's socket), {unknown} reached run; {ticks} ticks, overruns {over}, missed {missed}; VmRSS {rss0} -> {rss1} KiB; tick->setpoint p99 {:.0} us",
         r["latency"]["tick_to_setpoint"]["p99_us"]
             .as_f64()
             .unwrap_or(f64::NAN)
     );
     assert!(sent >= 90_000, "flood rate: {sent} in 10 s");
-    // In the one-CPU UML guest the kernel drops part of the flood at the run's socket queue
-    // (never seen by the process); natively all of it arrives. Either way the loop holds.
-    assert!(
-        unknown as f64 >= 0.25 * sent as f64,
-        "{unknown} of {sent} reached run"
-    );
+    // The run's socket has a CAN_RAW_FILTER on the contract's ids: the kernel drops the flood.
+    assert_eq!(unknown, 0, "no flood frame reached the run");
     assert_eq!(missed, 0, "no missed tick");
-    // The flood's system calls saturate the guest's one emulated CPU (~25 us each under UML):
-    // a few ticks leave late there, none is skipped.
     assert!(
-        over * 10 <= ticks,
-        "overruns {over} of {ticks} ticks (bound 10 % in the guest)"
+        over * 100 <= ticks,
+        "overruns {over} of {ticks} ticks (bound 1 %)"
     );
     assert!(
         rss1 <= rss0 + 2048,

@@ -69,6 +69,7 @@ fn socket_layer_round_trip_timestamps_and_link_recovery() {
         let mut link = Link::new(
             SocketCanOpener {
                 iface: "bvcan0".into(),
+                ids: Vec::new(),
             },
             LinkConfig::default(),
         );
@@ -352,7 +353,8 @@ fn estop_latches_and_corrupt_repeated_and_malformed_frames_are_ignored() {
     );
     assert_eq!(r["codec"]["bad_crc"], 1);
     assert_eq!(r["codec"]["wrong_dlc"], 1);
-    assert_eq!(r["core"]["unknown_id"], 1);
+    // Ids outside the contract are dropped by the kernel's CAN_RAW_FILTER: never seen.
+    assert_eq!(r["core"]["unknown_id"], 0);
     assert_eq!(r["commands"]["repeated"], 1);
     assert_eq!(r["commands"]["estops"], 1);
     assert_eq!(r["final_mode"], "tracking");
