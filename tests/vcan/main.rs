@@ -18,6 +18,7 @@ mod harness;
 mod inject;
 mod replay;
 mod service;
+mod soak;
 
 use benthic::io::dbc::MessageKind;
 use benthic::io::frame::{Decoded, RawFrame, StatusMode};

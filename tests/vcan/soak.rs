@@ -1,0 +1,187 @@
+//! The soak (issue 9): a 1-hour lawnmower survey (tests/data/lawnmower-1h.toml, T = 1 s) at
+//! ×16 over vcan, recorded to MCAP, with periodic faults: encoder silence bursts and USBL 10 m
+//! jumps from the vehicle (`--fault`), unknown-id flood bursts and interface bounces from the
+//! test. Asserts flat memory of `benthic run`, the deadline-miss rate and a complete MCAP.
+
+use crate::harness::*;
+use crate::inject::*;
+use std::time::{Duration, Instant};
+
+const K: f64 = 16.0;
+const TICKS: u64 = 3589;
+
+fn python() -> Option<String> {
+    match std::env::var("BENTHIC_PYTHON") {
+        Ok(p) if !p.is_empty() => Some(p),
+        _ => {
+            eprintln!(
+                "\n*** soak MCAP python-reader check SKIPPED: BENTHIC_PYTHON is unset \
+                 (scripts/test-all.sh sets it) ***\n"
+            );
+            None
+        }
+    }
+}
+
+#[test]
+fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
+    let vcan = Vcan::new("bvcan18");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/lawnmower-1h.toml");
+    // No surface node: no link watchdog. Sensor and drive-ack timeouts 5 s of mission time
+    // (0.3 s wall at x16: guest stalls and the interface bounces stay below them).
+    let safety = safety_file(
+        "soak",
+        "start = \"auto\"\nlink_timeout_s = 0.0\nencoder_timeout_s = 5.0\nins_timeout_s = 5.0\ndrive_ack_timeout_s = 5.0\n",
+    );
+    let mcap = std::env::temp_dir().join(format!("benthic-soak-{}.mcap", std::process::id()));
+    let k = K.to_string();
+    let mut v = args(&[
+        "vehicle-sim",
+        "--iface",
+        "bvcan18",
+        "--scenario",
+        scenario,
+        "--time-scale",
+        &k,
+        "--exit-on-done",
+        "--max-duration-s",
+        "4000",
+    ]);
+    // Every 300 s of mission: 0.5 s of encoder silence; at +100 s, one USBL fix jumps 10 m.
+    for i in 1..12u32 {
+        let t = 300 * i;
+        v.extend(args(&["--fault", &format!("encoder-silence@{t}+0.5")]));
+        v.extend(args(&["--fault", &format!("usbl-jump@{}+6=10", t + 100)]));
+    }
+    let vehicle = Proc::spawn_logging("vehicle-sim", &v, "error");
+    std::thread::sleep(Duration::from_millis(200));
+    let run = Proc::spawn_logging(
+        "run",
+        &args(&[
+            "run",
+            "--iface",
+            "bvcan18",
+            "--scenario",
+            scenario,
+            "--time-scale",
+            &k,
+            "--auto-start",
+            "--exit-on-done",
+            "--max-duration-s",
+            "4000",
+            "--safety",
+            &safety,
+            "--record",
+            &mcap.display().to_string(),
+        ]),
+        "error",
+    );
+    let pid = run.pid();
+    let t0 = Instant::now();
+    let wall_limit = Duration::from_secs_f64(TICKS as f64 / K + 60.0);
+    // Warm-up: 10 s wall (160 s of mission), then RSS samples every 5 s.
+    let mut samples: Vec<(f64, u64)> = Vec::new();
+    let (mut floods, mut bounces) = (0u32, 0u32);
+    let mut last_fault = Instant::now();
+    while std::fs::metadata(format!("/proc/{pid}/status")).is_ok() && t0.elapsed() < wall_limit {
+        let el = t0.elapsed().as_secs_f64();
+        if el >= 10.0 && samples.last().is_none_or(|s| el - s.0 >= 5.0) {
+            if let Ok(s) = std::fs::read_to_string(format!("/proc/{pid}/status"))
+                && !s.contains("State:\tZ")
+            {
+                samples.push((el, rss_kib(pid)));
+            }
+        }
+        // Every 15 s wall (240 s of mission): alternately a 1 s flood at 10k frames/s and a
+        // 50 ms interface bounce.
+        if el >= 20.0 && last_fault.elapsed() >= Duration::from_secs(15) {
+            last_fault = Instant::now();
+            if (floods + bounces) % 2 == 0 {
+                let f = Flood::start("bvcan18", 0x6F0, 10_000);
+                std::thread::sleep(Duration::from_secs(1));
+                f.finish();
+                floods += 1;
+            } else {
+                vcan.set_up(false);
+                std::thread::sleep(Duration::from_millis(50));
+                vcan.set_up(true);
+                bounces += 1;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let wall_s = t0.elapsed().as_secs_f64();
+    let r = run.json(Duration::from_secs(30));
+    let vj = vehicle.json(Duration::from_secs(30));
+    let ticks = r["ticks"].as_u64().expect("ticks");
+    let d = &r["deadline"];
+    let (over, missed) = (
+        d["overruns"].as_u64().expect("n"),
+        d["missed_ticks"].as_u64().expect("n"),
+    );
+    let (first, last) = (samples.first().copied(), samples.last().copied());
+    let (rss0, rss1) = (first.map_or(0, |s| s.1), last.map_or(0, |s| s.1));
+    let rss_max = samples.iter().map(|s| s.1).max().unwrap_or(0);
+    eprintln!(
+        "soak: {ticks} ticks ({:.0} s of mission) in {wall_s:.0} s wall at x{K}; final {} ({}); overruns {over}, missed {missed}; VmRSS after warm-up {rss0} KiB -> end {rss1} KiB (max {rss_max}, {} samples); {floods} flood bursts, {bounces} interface bounces, link downs {}, USBL outliers rejected {} (vehicle jumped {}), encoder frames withheld {}; true deviation max {:.3} m rms {:.3} m; tick->setpoint p99 {:.0} us; record {}",
+        r["clock_s"].as_f64().unwrap_or(f64::NAN),
+        r["final_mode"],
+        r["stop_reason"],
+        samples.len(),
+        r["link"]["downs"],
+        r["inputs"]["rejected_outlier"],
+        vj["vehicle"]["fault_usbl_jumped"],
+        vj["vehicle"]["fault_frames_suppressed"],
+        vj["tracking"]["max_m"].as_f64().unwrap_or(f64::NAN),
+        vj["tracking"]["rms_m"].as_f64().unwrap_or(f64::NAN),
+        r["latency"]["tick_to_setpoint"]["p99_us"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        r["record"]
+    );
+    assert_eq!(r["final_mode"], "done", "{r}");
+    assert_eq!(r["stop_reason"], "route_complete");
+    assert!(vj["cycles_compared"].as_u64() >= Some(TICKS - 5), "{vj}");
+    assert!(
+        floods >= 4 && bounces >= 4,
+        "faults injected: {floods} floods, {bounces} bounces"
+    );
+    assert!(r["link"]["downs"].as_u64() >= Some(u64::from(bounces)));
+    assert!(samples.len() >= 20, "{} RSS samples", samples.len());
+    assert!(
+        rss1 <= rss0 + 2048,
+        "RSS {rss0} -> {rss1} KiB (bound +2 MiB after warm-up)"
+    );
+    assert!(
+        missed * 1000 <= ticks,
+        "missed ticks {missed} of {ticks} (bound 0.1 %)"
+    );
+    assert!(
+        over * 100 <= ticks,
+        "overruns {over} of {ticks} (bound 1 %)"
+    );
+    // The MCAP: finished (summary), readable to the end, one tick message per tick.
+    if let Some(py) = python() {
+        let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/mcap_check.py");
+        let out = std::process::Command::new(&py)
+            .args([script, &mcap.display().to_string()])
+            .output()
+            .unwrap_or_else(|e| panic!("cannot run BENTHIC_PYTHON={py}: {e}"));
+        assert!(
+            out.status.success(),
+            "mcap_check.py: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let m: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+        let n = m["channels"]["/supervisor/tick"]["count"].as_u64();
+        eprintln!(
+            "soak MCAP: has_summary {}, /supervisor/tick {n:?} messages, /can/rx {}, log time {:.1} s",
+            m["has_summary"],
+            m["channels"]["/can/rx"]["count"],
+            (m["last_ns"].as_f64().unwrap_or(0.0) - m["first_ns"].as_f64().unwrap_or(0.0)) / 1e9
+        );
+        assert_eq!(m["has_summary"], true);
+        assert_eq!(n, Some(ticks), "one tick message per tick");
+    }
+    let _ = std::fs::remove_file(&mcap);
+}
