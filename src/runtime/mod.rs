@@ -9,6 +9,8 @@
 
 pub mod clock;
 pub mod core;
+pub mod faults;
+pub mod histogram;
 pub mod inproc;
 pub mod mission;
 pub mod service;
@@ -56,6 +58,8 @@ pub struct RunOptions {
     pub safety: SafetyConfig,
     pub time_scale: f64,
     pub run: RunConfig,
+    /// Fault injection (`--fault solver-fail@…`; test tooling).
+    pub faults: Vec<faults::FaultSpec>,
 }
 
 /// Everything `benthic vehicle-sim` needs.
@@ -87,6 +91,11 @@ pub fn check_iface(iface: &str) -> Result<(), RuntimeError> {
             iface: iface.to_string(),
         })
     }
+}
+
+/// The ids of the DBC contract: the only ones the kernel hands the runtime's sockets.
+pub fn contract_ids(codec: &Codec) -> Vec<u16> {
+    codec.messages().iter().map(|m| m.id).collect()
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime, RuntimeError> {
@@ -140,13 +149,17 @@ pub fn run_supervisor_with(
 ) -> Result<RunSummary, RuntimeError> {
     check_iface(&opts.iface)?;
     check_time_scale(opts.time_scale).map_err(RuntimeError::Mission)?;
-    let sup = opts.mission.supervisor(
-        opts.controller,
-        opts.correction,
-        &opts.calibration,
-        &opts.safety,
-        opts.time_scale,
-    )?;
+    let sup = opts
+        .mission
+        .supervisor(
+            opts.controller,
+            opts.correction,
+            &opts.calibration,
+            &opts.safety,
+            opts.time_scale,
+        )?
+        .with_failing_controller(faults::fail_windows(&opts.faults, opts.mission.period()));
+    let ids = contract_ids(&codec);
     let mut core = core::RuntimeCore::new(codec, sup);
     let rt = runtime()?;
     Ok(rt.block_on(async {
@@ -154,6 +167,7 @@ pub fn run_supervisor_with(
         let mut link = Link::new(
             SocketCanOpener {
                 iface: opts.iface.clone(),
+                ids,
             },
             opts.run.link,
         );
@@ -185,13 +199,16 @@ pub fn run_vehicle_recorded(
     let launch = opts
         .mission
         .launch_setpoints(&opts.calibration, opts.correction);
-    let mut sim = VehicleSim::new(Codec::embedded()?, opts.mission, launch, opts.vehicle)?;
+    let codec = Codec::embedded()?;
+    let ids = contract_ids(&codec);
+    let mut sim = VehicleSim::new(codec, opts.mission, launch, opts.vehicle)?;
     let rt = runtime()?;
     Ok(rt.block_on(async {
         let clock = ScaledClock::new(opts.time_scale);
         let mut link = Link::new(
             SocketCanOpener {
                 iface: opts.iface.clone(),
+                ids,
             },
             crate::io::link::LinkConfig::default(),
         );
