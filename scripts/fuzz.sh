@@ -7,6 +7,7 @@
 # flags cargo-fuzz passes. cargo-fuzz itself is installed from crates.io if missing.
 # FUZZ_SANITIZER=none (CI) builds without AddressSanitizer: faster to build and run, and safe
 # Rust needs it only for the dependencies' unsafe code; by hand the default is address.
+# Memory is bounded: a single allocation over 256 MB or an RSS over 1 GB is a failure.
 # Each target starts from the committed seeds in fuzz/seeds/<target>/ plus its local corpus.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,7 +31,8 @@ for t in "${targets[@]}"; do
   mkdir -p "corpus/$t"
   if [ -d "seeds/$t" ]; then cp -n seeds/"$t"/* "corpus/$t/" 2>/dev/null || true; fi
   log=$(mktemp)
-  if ! cargo fuzz run -O -s "$san" "$t" "corpus/$t" -- -max_total_time="$secs" -print_final_stats=1 >"$log" 2>&1; then
+  if ! cargo fuzz run -O -s "$san" "$t" "corpus/$t" -- -max_total_time="$secs" -print_final_stats=1 \
+      -rss_limit_mb=1024 -malloc_limit_mb=256 >"$log" 2>&1; then
     tail -40 "$log" >&2
     echo "scripts/fuzz.sh: $t FAILED (crash input in fuzz/artifacts/$t/)" >&2
     exit 1

@@ -3,14 +3,15 @@
 //! declared uncompressed size was used as the decompression buffer: either way a file of a few
 //! dozen bytes could ask for gigabytes (found by the `mcap_replay` fuzz target). Every length
 //! prefix is checked against the bytes actually present before the crate parses the record,
-//! and chunks are decompressed into a buffer that grows only with the data.
+//! and chunks are decompressed into a buffer that grows only with the data, up to a limit.
 
 use mcap::records::op;
 use std::io::Read;
 
 /// Largest uncompressed chunk accepted. benthic's recorder closes a chunk every second
-/// (~0.1 MB); other writers' chunks are a few MB.
-pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+/// (~0.1 MB); other writers' chunks are a few MB. With the buffer's doubling growth the
+/// largest allocation stays below 128 MiB (the fuzzer's malloc limit is 256 MB).
+pub const MAX_CHUNK_BYTES: u64 = 64 << 20;
 
 /// A cursor that only checks lengths.
 struct Walk<'a> {
