@@ -11,9 +11,7 @@ use crate::control::{
     NmpcRti, ReferenceWindow, SolveOutcome,
 };
 use crate::correction::{Calibration, CorrectionFlag};
-use crate::estimate::{
-    DisturbanceEstimate, EstimateError, EstimatorConfig, EstimatorKind, PoseFilter,
-};
+use crate::estimate::{DisturbanceEstimate, EstimateError, EstimatorConfig, PoseFilter};
 use crate::inputs::{Stamped, Track};
 use crate::io::values::FaultBits;
 use crate::model::{BodyRates, Pose, VehicleParams, WheelSpeeds};
@@ -22,101 +20,20 @@ use crate::route::replan::{ReplanOutcome, Replanner};
 use crate::safety::{
     Mode, ModeMachine, SafetyConfig, SafetyError, StopKind, StopReason, TickEvents,
 };
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::time::Duration;
 use thiserror::Error;
 
 mod ack;
+mod choice;
 mod faults;
 mod ingest;
 mod service;
 mod watch;
+pub use choice::ControllerChoice;
 pub use faults::FailWindow;
 pub use watch::{CommandCounters, StampedCommand};
 use watch::{CommandGate, Watchdogs, hold_cycle};
-
-/// Which pose source feeds the MPC (the paper's three configurations).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum ControllerChoice {
-    /// MPC on the raw measurements: the latest INS position fix, dead-reckoned with the wheel
-    /// odometry since it arrived, and the latest INS heading (no filtering).
-    #[serde(rename = "mpc")]
-    Mpc,
-    /// MPC on a Kalman-filtered pose.
-    #[serde(rename = "mpc-kf")]
-    MpcKf,
-    /// MPC on an adaptive-Kalman-filtered pose.
-    #[serde(rename = "mpc-akf")]
-    MpcAkf,
-    /// Nonlinear MPC (SQP to convergence) on the raw measurements, the paper's NMPC row.
-    #[serde(rename = "nmpc")]
-    Nmpc,
-    /// Real-time-iteration NMPC: one SQP step per cycle, warm-started by shifting.
-    #[serde(rename = "nmpc-rti")]
-    NmpcRti,
-    /// Offset-free MPC: the AKF also estimates the ocean current and each track's slip, and the
-    /// MPC predicts with them.
-    #[serde(rename = "mpc-akf-d")]
-    MpcAkfD,
-}
-
-impl ControllerChoice {
-    pub const ALL: [ControllerChoice; 6] = [
-        Self::Mpc,
-        Self::MpcKf,
-        Self::MpcAkf,
-        Self::MpcAkfD,
-        Self::Nmpc,
-        Self::NmpcRti,
-    ];
-    /// The paper's three LTV-MPC configurations (Table 2).
-    pub const PAPER: [ControllerChoice; 3] = [Self::Mpc, Self::MpcKf, Self::MpcAkf];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Mpc => "mpc",
-            Self::MpcKf => "mpc-kf",
-            Self::MpcAkf => "mpc-akf",
-            Self::Nmpc => "nmpc",
-            Self::NmpcRti => "nmpc-rti",
-            Self::MpcAkfD => "mpc-akf-d",
-        }
-    }
-
-    /// Display name as in the paper's Table 2.
-    pub fn label(self) -> &'static str {
-        match self {
-            Self::Mpc => "MPC",
-            Self::MpcKf => "MPC+KF",
-            Self::MpcAkf => "MPC+AKF",
-            Self::Nmpc => "NMPC",
-            Self::NmpcRti => "NMPC-RTI",
-            Self::MpcAkfD => "MPC+AKF+d",
-        }
-    }
-
-    pub fn estimator(self) -> Option<EstimatorKind> {
-        match self {
-            Self::Mpc | Self::Nmpc | Self::NmpcRti => None,
-            Self::MpcKf => Some(EstimatorKind::Kalman),
-            Self::MpcAkf | Self::MpcAkfD => Some(EstimatorKind::Adaptive),
-        }
-    }
-
-    /// Whether the estimator carries disturbance states that the MPC predicts with.
-    pub fn estimates_disturbance(self) -> bool {
-        matches!(self, Self::MpcAkfD)
-    }
-
-    pub fn parse(s: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|c| c.as_str() == s)
-    }
-
-    /// Every name [`Self::parse`] accepts, comma-separated, for error messages.
-    pub fn names() -> String {
-        Self::ALL.map(Self::as_str).join(", ")
-    }
-}
 
 /// Errors building a supervisor.
 #[derive(Debug, Error)]
