@@ -88,5 +88,7 @@ fuzz_target!(|data: &[u8]| {
     for _ in 0..100 {
         l.step(&mut check);
     }
-    assert!(l.core().stats().ticks > 20);
+    // One tick per 100 ms of the loop, whatever arrived.
+    let expected = l.now().as_millis() / 100;
+    assert!(u128::from(l.core().stats().ticks) + 1 >= expected, "ticks stopped");
 });
