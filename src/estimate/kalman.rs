@@ -76,14 +76,7 @@ impl<const N: usize> LinearKf<N> {
         q: &SMatrix<f64, N, N>,
     ) -> Result<(), EstimateError> {
         let p = symmetrise(&(f_jac * self.p * f_jac.transpose() + q));
-        if !finite(x_pred.as_slice()) || !finite(p.as_slice()) {
-            return Err(EstimateError::NonFinite {
-                what: "predicted state or covariance",
-            });
-        }
-        self.x = x_pred;
-        self.p = p;
-        Ok(())
+        self.commit_prediction(x_pred, p)
     }
 
     /// Eq. (14–15) for a transition F = D + L with D diagonal and L a few off-diagonal entries
@@ -111,6 +104,16 @@ impl<const N: usize> LinearKf<N> {
             }
         }
         let p = SMatrix::from_data(ArrayStorage(out));
+        self.commit_prediction(x_pred, p)
+    }
+
+    /// Takes a predicted mean and covariance if both are finite; otherwise leaves the filter
+    /// unchanged.
+    fn commit_prediction(
+        &mut self,
+        x_pred: SVector<f64, N>,
+        p: SMatrix<f64, N, N>,
+    ) -> Result<(), EstimateError> {
         if !finite(x_pred.as_slice()) || !finite(p.as_slice()) {
             return Err(EstimateError::NonFinite {
                 what: "predicted state or covariance",
