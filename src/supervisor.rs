@@ -220,6 +220,12 @@ impl Supervisor {
         ])
     }
 
+    /// Per-channel counters of the pose filter (heading, INS position, USBL); `None` before it
+    /// has started.
+    pub fn filter_stats(&self) -> Option<crate::estimate::FilterStats> {
+        self.filter.as_ref().map(|f| *f.stats())
+    }
+
     /// The route being followed, when re-planning is on.
     pub fn route(&self) -> Option<&crate::route::path::Path> {
         self.replan.as_ref().map(|r| r.replanner.path())

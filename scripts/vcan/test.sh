@@ -6,7 +6,10 @@
 #   - otherwise inside a User-Mode-Linux guest (scripts/vcan/uml-run.sh as cargo's runner; the
 #     test binary is built here, on the host, and only run in the guest).
 # It FAILS when neither works; BENTHIC_SKIP_VCAN=1 skips it explicitly (e.g. on a laptop).
-# Extra arguments go to the test binary (e.g. a test name filter).
+# Extra arguments go to the test binary (e.g. a test name filter). The output is kept in
+# target/vcan-test.log; at the end a failed run says which failures were ENVIRONMENT ERRORs
+# (the machine stalled beyond a test's tolerance in every attempt: tests/vcan/stall.rs) and
+# which were benthic's.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 if [ "${BENTHIC_SKIP_VCAN:-0}" = "1" ]; then
@@ -18,13 +21,30 @@ export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 args=(--test-threads=1 --nocapture "$@")
 
 cargo test --release --test vcan --no-run
+log=$PWD/target/vcan-test.log
+
+run_suite() {
+  local rc
+  set +e
+  cargo test --release --test vcan -- "${args[@]}" 2>&1 | tee "$log"
+  rc=${PIPESTATUS[0]}
+  set -e
+  if [ "$rc" -ne 0 ]; then
+    local failed env
+    failed=$(sed -n '/^failures:$/,/^test result/p' "$log" | grep -cE '^    [a-z_:]+$' || true)
+    env=$(grep -c '^ENVIRONMENT ERROR (not a benthic failure)' "$log" || true)
+    echo "scripts/vcan/test.sh: FAILED (exit $rc): $failed test(s) failed, $env of them ENVIRONMENT ERRORs (the machine stalled beyond the test's tolerance in every attempt; not benthic); the rest are benthic failures. Log: $log" >&2
+  fi
+  return "$rc"
+}
 
 probe=bvcanprobe$$
 probe=${probe:0:15}
 if ip link add dev "$probe" type vcan 2>/dev/null; then
   ip link del dev "$probe"
   echo "scripts/vcan/test.sh: this kernel has vcan: running natively" >&2
-  exec cargo test --release --test vcan -- "${args[@]}"
+  run_suite
+  exit $?
 fi
 
 echo "scripts/vcan/test.sh: no vcan on this kernel: running in a User-Mode-Linux guest" >&2
@@ -36,4 +56,5 @@ fi
 host=$(rustc -vV | sed -n 's/^host: //p')
 var=CARGO_TARGET_$(echo "$host" | tr 'a-z-' 'A-Z_')_RUNNER
 export "$var=$PWD/scripts/vcan/uml-run.sh"
-exec cargo test --release --test vcan -- "${args[@]}"
+scripts/vcan/selftest.sh
+run_suite

@@ -4,7 +4,8 @@
 # Runs COMMAND as root inside a User-Mode-Linux guest whose kernel has SocketCAN (can, can-raw,
 # can-dev and vcan loaded), for tests on a host kernel without CAN. The guest boots on the host's
 # own root filesystem (hostfs, read-only, under a tmpfs overlay: writes are dropped at power-off;
-# /tmp is a fresh tmpfs) in the same working directory with the same environment. COMMAND's
+# /tmp included, so a checkout under /tmp works) in the same working directory with the same
+# environment. COMMAND's
 # stdout and stderr come back here (live), and its exit status is this script's.
 #
 # Usable as a cargo runner, so that test binaries built on the host run in the guest:
@@ -17,7 +18,9 @@
 #   BENTHIC_VCAN_MEM      guest memory (default 1G; a sparse file in $TMPDIR backs it)
 #   BENTHIC_VCAN_TIMEOUT  seconds before the guest is killed (default 900; exit 124)
 #   BENTHIC_VCAN_KEEP=1   keep the run directory (cmd.sh, console.log, out, err, rc)
-# Exit status: COMMAND's; 124 on timeout; 125 if the guest failed around the command.
+# Exit status: COMMAND's; 124 on timeout; 125 if the guest failed around the command. On 124
+# and 125 it prints the cause in one line when it knows it, the last test started, the guest's
+# memory and the console's tail.
 set -uo pipefail
 [ "${1:-}" = "--" ] && shift
 if [ $# -eq 0 ]; then
@@ -44,7 +47,7 @@ case $run in *[[:space:]]*) echo "uml-run.sh: no spaces in TMPDIR: $run" >&2; ex
 {
   export -p | grep -vE '^declare -x (PWD|OLDPWD|SHLVL|_)='
   echo 'export BENTHIC_IN_GUEST=1'
-  printf 'cd -- %q || exit 125\n' "$PWD"
+  printf 'cd -- %q 2>/dev/null || { echo "uml-run.sh: guest: cannot enter %q: the working directory is not visible in the guest" >&2; exit 125; }\n' "$PWD" "$PWD"
   printf 'exec'
   printf ' %q' "$@"
   echo
@@ -77,10 +80,33 @@ wait "$pid"
 urc=$?
 wait "$t_out" "$t_err" 2>/dev/null
 
-if [ -s "$run/rc" ]; then
-  exit "$(cat "$run/rc")"
+rc=$(cat "$run/rc" 2>/dev/null)
+case $rc in
+  '' | 124 | 125) ;;
+  *) exit "$rc" ;;
+esac
+# The guest failed around the command (or timed out): everything the CI log needs to say why,
+# since the run directory is gone afterwards.
+if [ -z "$rc" ] && [ "$urc" -eq 124 ]; then rc=124; fi
+[ -n "$rc" ] || rc=125
+cause=$(grep -h '^uml-run.sh: guest:' "$run/err" 2>/dev/null | tail -n 1 | sed 's/^uml-run.sh: guest: //')
+[ -n "$cause" ] || cause=$(grep -h 'uml-init: FAILED' "$run/console.log" 2>/dev/null | tail -n 1 | sed 's/^.*uml-init: FAILED: /guest set-up failed: /')
+if [ -z "$cause" ]; then
+  if grep -qiE 'out of memory|oom-kill' "$run/console.log" 2>/dev/null; then
+    cause="the guest ran out of memory (mem=${BENTHIC_VCAN_MEM:-1G}; raise BENTHIC_VCAN_MEM)"
+  elif [ "$rc" -eq 124 ]; then
+    cause="the guest ran longer than BENTHIC_VCAN_TIMEOUT=${BENTHIC_VCAN_TIMEOUT:-900} s and was killed"
+  elif grep -q 'Kernel panic' "$run/console.log" 2>/dev/null; then
+    cause="the guest kernel panicked (console below)"
+  else
+    cause="the guest did not report an exit status (linux.uml exit $urc)"
+  fi
 fi
-echo "uml-run.sh: the guest did not report an exit status (linux.uml/timeout: $urc); console:" >&2
-tail -n 30 "$run/console.log" >&2
-[ "$urc" -eq 124 ] && exit 124
-exit 125
+echo "uml-run.sh: FAILED (exit $rc): $cause" >&2
+last=$(grep -haE '^test [^ ]+ \.\.\.' "$run/out" "$run/err" 2>/dev/null | tail -n 1 | cut -c1-200)
+echo "uml-run.sh: last test started: ${last:-none}" >&2
+echo "uml-run.sh: guest $(grep -h 'uml-init: memory' "$run/console.log" 2>/dev/null | tail -n 1 | sed 's/^.*uml-init: //')" >&2
+echo "uml-run.sh: working directory $PWD, command: $*" >&2
+echo "uml-run.sh: console tail:" >&2
+tail -n 30 "$run/console.log" | sed 's/^/  | /' >&2
+exit "$rc"

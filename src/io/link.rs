@@ -35,6 +35,24 @@ impl Default for LinkConfig {
     }
 }
 
+impl LinkConfig {
+    /// The back-off for a loop running `k` times faster than real time (`--time-scale K`):
+    /// the re-open delays are a recovery time of the loop, so they shrink with it (at ×16 a
+    /// 500 ms wall back-off would be 8 s of the mission, long past any sensor timeout).
+    /// Never below 1 ms; `k` outside (0, ∞) leaves the config as it is.
+    pub fn scaled(self, k: f64) -> Self {
+        if !(k.is_finite() && k > 0.0) {
+            return self;
+        }
+        let floor = Duration::from_millis(1);
+        Self {
+            backoff_min: self.backoff_min.div_f64(k).max(floor),
+            backoff_max: self.backoff_max.div_f64(k).max(floor),
+            ..self
+        }
+    }
+}
+
 /// What [`Link::next`] reports.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum LinkEvent {
@@ -426,5 +444,19 @@ mod tests {
             ),
             (2, 1, 1, 1)
         );
+    }
+
+    #[test]
+    fn back_off_scales_with_the_time_scale() {
+        let c = LinkConfig::default();
+        let s = c.scaled(16.0);
+        assert_eq!(s.backoff_min, Duration::from_micros(1250));
+        assert_eq!(s.backoff_max, Duration::from_micros(31250));
+        assert_eq!(s.tx_queue, c.tx_queue);
+        assert_eq!(c.scaled(1.0), c);
+        assert_eq!(c.scaled(1000.0).backoff_min, Duration::from_millis(1));
+        assert_eq!(c.scaled(f64::NAN), c);
+        assert_eq!(c.scaled(0.0), c);
+        assert_eq!(c.scaled(0.5).backoff_max, Duration::from_secs(1));
     }
 }

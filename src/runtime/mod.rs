@@ -169,7 +169,7 @@ pub fn run_supervisor_with(
                 iface: opts.iface.clone(),
                 ids,
             },
-            opts.run.link,
+            opts.run.link.scaled(opts.time_scale),
         );
         supervise::supervise_with(
             &mut core,
@@ -210,7 +210,7 @@ pub fn run_vehicle_recorded(
                 iface: opts.iface.clone(),
                 ids,
             },
-            crate::io::link::LinkConfig::default(),
+            crate::io::link::LinkConfig::default().scaled(opts.time_scale),
         );
         simulate::simulate_recorded(
             &mut sim,

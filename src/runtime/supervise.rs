@@ -92,6 +92,9 @@ pub struct RunSummary {
     pub codec: CodecCounts,
     pub commands: CommandCounters,
     pub inputs: InputCounters,
+    /// The pose filter's counters per measurement channel (`inputs` sums them); null before
+    /// the filter started.
+    pub estimator: Option<crate::estimate::FilterStats>,
     pub link: LinkStats,
     /// sd_notify, watchdog and reloads.
     pub service: ServiceSummary,
@@ -212,6 +215,7 @@ pub async fn supervise_with<O: BusOpener>(
         codec: core.codec().stats().into(),
         commands: sup.command_counters(),
         inputs: sup.counters(),
+        estimator: sup.filter_stats(),
         link: link.stats(),
         service: svc.summary(),
     }

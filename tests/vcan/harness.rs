@@ -146,8 +146,26 @@ impl Proc {
 
 impl Drop for Proc {
     fn drop(&mut self) {
-        if let Some(c) = &mut self.child {
-            let _ = c.kill();
+        let Some(mut c) = self.child.take() else {
+            return;
+        };
+        let _ = c.kill();
+        if std::thread::panicking() {
+            // The test failed with this process still running: its log is the best clue, and
+            // it would be lost with the process.
+            if let Ok(out) = c.wait_with_output() {
+                let err = String::from_utf8_lossy(&out.stderr);
+                let lines: Vec<&str> = err.lines().collect();
+                let tail = &lines[lines.len().saturating_sub(40)..];
+                eprintln!(
+                    "--- {} (killed by the failing test): last {} of {} stderr lines ---\n{}\n---",
+                    self.what,
+                    tail.len(),
+                    lines.len(),
+                    tail.join("\n")
+                );
+            }
+        } else {
             let _ = c.wait();
         }
     }
@@ -225,6 +243,48 @@ impl Sniffer {
         self.frames.lock().map(|v| v.len()).unwrap_or(0)
     }
 
+    /// The last `n` setpoint, status and command frames (and undecodable ones), decoded, with
+    /// their age against the last frame seen (for failure messages).
+    pub fn describe_tail(&self, n: usize) -> String {
+        let v = self.frames();
+        let Some(t_end) = v.last().map(|s| s.at) else {
+            return "  (no frames)".into();
+        };
+        // The supervisor's side (setpoints, status) and the surface's commands: the sensors'
+        // frames would fill the tail.
+        let own: Vec<&Seen> = v
+            .iter()
+            .filter(|s| {
+                matches!(
+                    codec().decode(&s.frame, Duration::ZERO),
+                    Ok(Decoded::Setpoint(_) | Decoded::Status(_) | Decoded::Command(_)) | Err(_)
+                )
+            })
+            .collect();
+        own[own.len().saturating_sub(n)..]
+            .iter()
+            .map(|s| {
+                let ago = t_end.duration_since(s.at).unwrap_or_default().as_secs_f64();
+                let what = match codec().decode(&s.frame, Duration::ZERO) {
+                    Ok(Decoded::Setpoint(sp)) => format!(
+                        "setpoint L {:.3} R {:.3} enable {}",
+                        sp.left_rad_s, sp.right_rad_s, sp.enable
+                    ),
+                    Ok(Decoded::Status(st)) => {
+                        format!(
+                            "status {:?} cycle {} faults {:?}",
+                            st.mode, st.cycle, st.faults
+                        )
+                    }
+                    Ok(d) => format!("{d:?}"),
+                    Err(e) => format!("id {:#x}: {e}", s.frame.id),
+                };
+                format!("  -{ago:.3} s  {what}")
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+
     /// Waits until `pred` holds for a frame at index `from` or later and returns its index.
     pub fn wait_for(
         &self,
@@ -246,7 +306,8 @@ impl Sniffer {
             }
             assert!(
                 t0.elapsed() < timeout,
-                "{what}: not seen within {timeout:?}"
+                "{what}: not seen within {timeout:?}; the bus's last frames:\n{}",
+                self.describe_tail(24)
             );
             std::thread::sleep(Duration::from_millis(10));
         }

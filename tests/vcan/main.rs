@@ -19,6 +19,7 @@ mod inject;
 mod replay;
 mod service;
 mod soak;
+mod stall;
 
 use benthic::io::dbc::MessageKind;
 use benthic::io::frame::{Decoded, RawFrame, StatusMode};
@@ -27,6 +28,7 @@ use benthic::io::socket::{BusEvent, CanBus, SocketCanBus, SocketCanOpener, is_li
 use benthic::io::values::ModeRequest;
 use harness::*;
 use serde_json::Value;
+use stall::timed;
 use std::time::{Duration, Instant, SystemTime};
 
 // ---------------------------------------------------------------------------------------------
@@ -104,96 +106,108 @@ fn socket_layer_round_trip_timestamps_and_link_recovery() {
 
 #[test]
 fn closed_loop_case1_over_vcan_stays_in_the_corridor() {
-    let _vcan = Vcan::new("bvcan1");
-    let k = "5";
-    let vehicle = Proc::spawn(
-        "vehicle-sim",
-        &args(&[
-            "vehicle-sim",
-            "--iface",
-            "bvcan1",
-            "--time-scale",
-            k,
-            "--exit-on-done",
-            "--max-duration-s",
-            "300",
-        ]),
+    timed(
+        "closed_loop_case1_over_vcan_stays_in_the_corridor",
+        Duration::from_millis(200),
+        || {
+            let _vcan = Vcan::new("bvcan1");
+            let k = "2";
+            let vehicle = Proc::spawn(
+                "vehicle-sim",
+                &args(&[
+                    "vehicle-sim",
+                    "--iface",
+                    "bvcan1",
+                    "--time-scale",
+                    k,
+                    "--exit-on-done",
+                    "--max-duration-s",
+                    "300",
+                ]),
+            );
+            std::thread::sleep(Duration::from_millis(200));
+            let safety = relaxed_safety();
+            let run = Proc::spawn(
+                "run",
+                &args(&[
+                    "run",
+                    "--iface",
+                    "bvcan1",
+                    "--time-scale",
+                    k,
+                    "--auto-start",
+                    "--exit-on-done",
+                    "--max-duration-s",
+                    "300",
+                    "--safety",
+                    &safety,
+                ]),
+            );
+            let r = run.json(Duration::from_secs(120));
+            let v = vehicle.json(Duration::from_secs(30));
+            let t = &v["tracking"];
+            eprintln!(
+                "closed loop Case 1 over vcan (x{k}): true deviation max {:.3} m, rms {:.3} m, lat max {:.3} m over {} cycles; supervisor step p50 {:.0} us p99 {:.0} us; overruns {}",
+                t["max_m"].as_f64().unwrap_or(f64::NAN),
+                t["rms_m"].as_f64().unwrap_or(f64::NAN),
+                t["lat_max_m"].as_f64().unwrap_or(f64::NAN),
+                v["cycles_compared"],
+                r["latency"]["step"]["p50_us"].as_f64().unwrap_or(f64::NAN),
+                r["latency"]["step"]["p99_us"].as_f64().unwrap_or(f64::NAN),
+                r["deadline"]["overruns"],
+            );
+            assert_eq!(r["final_mode"], "done", "{r}");
+            assert_eq!(r["stop_reason"], "route_complete");
+            assert_eq!(v["cycles_compared"], 100, "{v}");
+            assert_eq!(v["final_status_mode"], "Done");
+            let max = t["max_m"].as_f64().expect("max_m");
+            assert!(max <= 0.6, "max deviation {max} m > 0.6 m: {v}");
+            assert_eq!(r["core"]["rejected"], 0);
+            assert_eq!(r["inputs"]["solver_exhausted"], 0);
+        },
     );
-    std::thread::sleep(Duration::from_millis(200));
-    let safety = relaxed_safety();
-    let run = Proc::spawn(
-        "run",
-        &args(&[
-            "run",
-            "--iface",
-            "bvcan1",
-            "--time-scale",
-            k,
-            "--auto-start",
-            "--exit-on-done",
-            "--max-duration-s",
-            "300",
-            "--safety",
-            &safety,
-        ]),
-    );
-    let r = run.json(Duration::from_secs(120));
-    let v = vehicle.json(Duration::from_secs(30));
-    let t = &v["tracking"];
-    eprintln!(
-        "closed loop Case 1 over vcan (x{k}): true deviation max {:.3} m, rms {:.3} m, lat max {:.3} m over {} cycles; supervisor step p50 {:.0} us p99 {:.0} us; overruns {}",
-        t["max_m"].as_f64().unwrap_or(f64::NAN),
-        t["rms_m"].as_f64().unwrap_or(f64::NAN),
-        t["lat_max_m"].as_f64().unwrap_or(f64::NAN),
-        v["cycles_compared"],
-        r["latency"]["step"]["p50_us"].as_f64().unwrap_or(f64::NAN),
-        r["latency"]["step"]["p99_us"].as_f64().unwrap_or(f64::NAN),
-        r["deadline"]["overruns"],
-    );
-    assert_eq!(r["final_mode"], "done", "{r}");
-    assert_eq!(r["stop_reason"], "route_complete");
-    assert_eq!(v["cycles_compared"], 100, "{v}");
-    assert_eq!(v["final_status_mode"], "Done");
-    let max = t["max_m"].as_f64().expect("max_m");
-    assert!(max <= 0.6, "max deviation {max} m > 0.6 m: {v}");
-    assert_eq!(r["core"]["rejected"], 0);
-    assert_eq!(r["inputs"]["solver_exhausted"], 0);
 }
 
 #[test]
 fn latency_encoder_to_setpoint_over_1000_ticks() {
-    let _vcan = Vcan::new("bvcan2");
-    // Real time: latency is a wall-time figure, and in the guest the solver needs the full
-    // budget (every clock read costs ~20 us under User-Mode Linux).
-    let k = "1";
-    let safety = relaxed_safety();
-    let (run, vehicle) = loop_10hz("bvcan2", k, Some(&safety), &["--exit-on-done"]);
-    // The run is told to stop by its vehicle's end: signal it once the vehicle saw Done.
-    let v = vehicle.json(Duration::from_secs(120));
-    run.signal("-TERM");
-    let r = run.json(Duration::from_secs(10));
-    let l = &r["latency"];
-    let p = |x: &Value| {
-        format!(
-            "p50 {:.0} us p99 {:.0} us max {:.0} us (n {})",
-            x["p50_us"].as_f64().unwrap_or(f64::NAN),
-            x["p99_us"].as_f64().unwrap_or(f64::NAN),
-            x["max_us"].as_f64().unwrap_or(f64::NAN),
-            x["n"]
-        )
-    };
-    eprintln!(
-        "latency over vcan, 10 Hz x{k} (wall time): encoder frame arrival -> setpoint of the tick that used it: {}; tick due -> setpoint: {}; step: {}; overruns {} missed {}; 10 Hz deviation max {:.3} m",
-        p(&l["encoder_to_setpoint"]),
-        p(&l["tick_to_setpoint"]),
-        p(&l["step"]),
-        r["deadline"]["overruns"],
-        r["deadline"]["missed_ticks"],
-        v["tracking"]["max_m"].as_f64().unwrap_or(f64::NAN),
+    timed(
+        "latency_encoder_to_setpoint_over_1000_ticks",
+        Duration::from_millis(500),
+        || {
+            let _vcan = Vcan::new("bvcan2");
+            // Real time: latency is a wall-time figure, and in the guest the solver needs the full
+            // budget (every clock read costs ~20 us under User-Mode Linux).
+            let k = "1";
+            let safety = relaxed_safety();
+            let (run, vehicle) = loop_10hz("bvcan2", k, Some(&safety), &["--exit-on-done"]);
+            // The run is told to stop by its vehicle's end: signal it once the vehicle saw Done.
+            let v = vehicle.json(Duration::from_secs(120));
+            run.signal("-TERM");
+            let r = run.json(Duration::from_secs(10));
+            let l = &r["latency"];
+            let p = |x: &Value| {
+                format!(
+                    "p50 {:.0} us p99 {:.0} us max {:.0} us (n {})",
+                    x["p50_us"].as_f64().unwrap_or(f64::NAN),
+                    x["p99_us"].as_f64().unwrap_or(f64::NAN),
+                    x["max_us"].as_f64().unwrap_or(f64::NAN),
+                    x["n"]
+                )
+            };
+            eprintln!(
+                "latency over vcan, 10 Hz x{k} (wall time): encoder frame arrival -> setpoint of the tick that used it: {}; tick due -> setpoint: {}; step: {}; overruns {} missed {}; 10 Hz deviation max {:.3} m",
+                p(&l["encoder_to_setpoint"]),
+                p(&l["tick_to_setpoint"]),
+                p(&l["step"]),
+                r["deadline"]["overruns"],
+                r["deadline"]["missed_ticks"],
+                v["tracking"]["max_m"].as_f64().unwrap_or(f64::NAN),
+            );
+            let n = l["encoder_to_setpoint"]["n"].as_u64().expect("n");
+            assert!(n >= 1000, "{n} ticks measured");
+            assert_eq!(v["final_status_mode"], "Done");
+        },
     );
-    let n = l["encoder_to_setpoint"]["n"].as_u64().expect("n");
-    assert!(n >= 1000, "{n} ticks measured");
-    assert_eq!(v["final_status_mode"], "Done");
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -201,222 +215,269 @@ fn latency_encoder_to_setpoint_over_1000_ticks() {
 
 #[test]
 fn encoder_silence_zeroes_setpoints_within_two_periods() {
-    let _vcan = Vcan::new("bvcan3");
-    let sniff = Sniffer::start("bvcan3");
-    let k = 1.0;
-    // Default safety: the encoder timeout is what this test is about.
-    let (run, vehicle) = loop_10hz("bvcan3", "1", None, &["--silence-encoders-after-s", "3"]);
-    let enc = [
-        id_of(MessageKind::TrackEncoderLeft),
-        id_of(MessageKind::TrackEncoderRight),
-    ];
-    let start = sniff.wait_for("tracking", 0, Duration::from_secs(20), tracking);
-    // The encoders stop: wait for the stop, then a little longer.
-    let zero = sniff.wait_for(
-        "zero setpoint after the encoder silence",
-        start,
-        Duration::from_secs(20),
-        |s| setpoint_of(&s.frame).is_some_and(|sp| is_zero(&sp)),
+    timed(
+        "encoder_silence_zeroes_setpoints_within_two_periods",
+        Duration::from_millis(40),
+        || {
+            let _vcan = Vcan::new("bvcan3");
+            let sniff = Sniffer::start("bvcan3");
+            let k = 1.0;
+            // Default safety: the encoder timeout is what this test is about.
+            let (run, vehicle) =
+                loop_10hz("bvcan3", "1", None, &["--silence-encoders-after-s", "3"]);
+            let enc = [
+                id_of(MessageKind::TrackEncoderLeft),
+                id_of(MessageKind::TrackEncoderRight),
+            ];
+            let start = sniff.wait_for("tracking", 0, Duration::from_secs(20), tracking);
+            // The encoders stop: wait for the stop, then a little longer.
+            let zero = sniff.wait_for(
+                "zero setpoint after the encoder silence",
+                start,
+                Duration::from_secs(20),
+                |s| setpoint_of(&s.frame).is_some_and(|sp| is_zero(&sp)),
+            );
+            std::thread::sleep(Duration::from_millis(300));
+            run.signal("-TERM");
+            vehicle.signal("-TERM");
+            let r = run.json(Duration::from_secs(10));
+            let _ = vehicle.json(Duration::from_secs(10));
+            let frames = sniff.frames();
+            let last_enc = frames[..zero]
+                .iter()
+                .rev()
+                .find(|s| enc.contains(&s.frame.id))
+                .expect("encoder frames before the stop");
+            let zero_at = frames[zero].at;
+            let silence_s = wall(last_enc.at, zero_at).as_secs_f64() * k;
+            let timeout_s = 0.2;
+            let period_s = 0.1;
+            eprintln!(
+                "encoder silence over vcan: last encoder frame -> first zero setpoint {:.3} s (clock), i.e. {:.3} s = {:.2} periods after the {timeout_s} s timeout",
+                silence_s,
+                silence_s - timeout_s,
+                (silence_s - timeout_s) / period_s
+            );
+            assert!(
+                silence_s - timeout_s <= 2.0 * period_s + 0.05,
+                "zero setpoints {silence_s} s after the last encoder frame"
+            );
+            // No enabled setpoint after the zero one: a fault, latched.
+            assert!(
+                frames[zero..]
+                    .iter()
+                    .filter_map(|s| setpoint_of(&s.frame))
+                    .all(|sp| is_zero(&sp))
+            );
+            assert_eq!(r["final_mode"], "fault");
+            assert_eq!(r["stop_reason"], "encoder_timeout");
+        },
     );
-    std::thread::sleep(Duration::from_millis(300));
-    run.signal("-TERM");
-    vehicle.signal("-TERM");
-    let r = run.json(Duration::from_secs(10));
-    let _ = vehicle.json(Duration::from_secs(10));
-    let frames = sniff.frames();
-    let last_enc = frames[..zero]
-        .iter()
-        .rev()
-        .find(|s| enc.contains(&s.frame.id))
-        .expect("encoder frames before the stop");
-    let zero_at = frames[zero].at;
-    let silence_s = wall(last_enc.at, zero_at).as_secs_f64() * k;
-    let timeout_s = 0.2;
-    let period_s = 0.1;
-    eprintln!(
-        "encoder silence over vcan: last encoder frame -> first zero setpoint {:.3} s (clock), i.e. {:.3} s = {:.2} periods after the {timeout_s} s timeout",
-        silence_s,
-        silence_s - timeout_s,
-        (silence_s - timeout_s) / period_s
-    );
-    assert!(
-        silence_s - timeout_s <= 2.0 * period_s + 0.05,
-        "zero setpoints {silence_s} s after the last encoder frame"
-    );
-    // No enabled setpoint after the zero one: a fault, latched.
-    assert!(
-        frames[zero..]
-            .iter()
-            .filter_map(|s| setpoint_of(&s.frame))
-            .all(|sp| is_zero(&sp))
-    );
-    assert_eq!(r["final_mode"], "fault");
-    assert_eq!(r["stop_reason"], "encoder_timeout");
 }
 
 #[test]
 fn estop_latches_and_corrupt_repeated_and_malformed_frames_are_ignored() {
-    let _vcan = Vcan::new("bvcan4");
-    let sniff = Sniffer::start("bvcan4");
-    let surface = Surface::open("bvcan4");
-    let k = 1.0;
-    let safety = relaxed_safety();
-    let (run, vehicle) = loop_10hz("bvcan4", "1", Some(&safety), &[]);
-    let start = sniff.wait_for("tracking", 0, Duration::from_secs(20), tracking);
-    // Corrupt CRC on an e-stop, a valid no-op, then its counter repeated with an e-stop.
-    let mut corrupt = surface.command(1, ModeRequest::None, true, false);
-    corrupt.data[2] ^= 0x5A;
-    surface.raw(&corrupt);
-    surface.raw(&surface.command(2, ModeRequest::None, false, false));
-    surface.raw(&surface.command(2, ModeRequest::None, true, false));
-    // A wrong DLC on an encoder id and an id outside the contract.
-    surface.raw(&RawFrame::new(id_of(MessageKind::TrackEncoderLeft), &[0; 3]).expect("valid"));
-    surface.raw(&RawFrame::new(0x7AB, &[1, 2, 3]).expect("valid"));
-    std::thread::sleep(Duration::from_millis(800));
-    let n = sniff.len();
-    let still = sniff
-        .frames()
-        .iter()
-        .skip(start)
-        .filter(|s| tracking(s))
-        .count();
-    assert!(still >= 5, "still tracking after the bad frames");
-    assert!(
-        sniff.frames()[start..n]
-            .iter()
-            .filter_map(|s| setpoint_of(&s.frame))
-            .all(|sp| sp.enable),
-        "no stop from corrupt or repeated commands"
+    timed(
+        "estop_latches_and_corrupt_repeated_and_malformed_frames_are_ignored",
+        Duration::from_millis(40),
+        || {
+            let _vcan = Vcan::new("bvcan4");
+            let sniff = Sniffer::start("bvcan4");
+            let surface = Surface::open("bvcan4");
+            let k = 1.0;
+            let safety = relaxed_safety();
+            let (run, vehicle) = loop_10hz("bvcan4", "1", Some(&safety), &[]);
+            let start = sniff.wait_for("tracking", 0, Duration::from_secs(20), tracking);
+            // Corrupt CRC on an e-stop, a valid no-op, then its counter repeated with an e-stop.
+            let mut corrupt = surface.command(1, ModeRequest::None, true, false);
+            corrupt.data[2] ^= 0x5A;
+            surface.raw(&corrupt);
+            surface.raw(&surface.command(2, ModeRequest::None, false, false));
+            surface.raw(&surface.command(2, ModeRequest::None, true, false));
+            // A wrong DLC on an encoder id and an id outside the contract.
+            surface
+                .raw(&RawFrame::new(id_of(MessageKind::TrackEncoderLeft), &[0; 3]).expect("valid"));
+            surface.raw(&RawFrame::new(0x7AB, &[1, 2, 3]).expect("valid"));
+            std::thread::sleep(Duration::from_millis(800));
+            let n = sniff.len();
+            let still = sniff
+                .frames()
+                .iter()
+                .skip(start)
+                .filter(|s| tracking(s))
+                .count();
+            assert!(still >= 5, "still tracking after the bad frames");
+            assert!(
+                sniff.frames()[start..n]
+                    .iter()
+                    .filter_map(|s| setpoint_of(&s.frame))
+                    .all(|sp| sp.enable),
+                "no stop from corrupt or repeated commands"
+            );
+            // The real e-stop.
+            surface.raw(&surface.command(3, ModeRequest::None, true, false));
+            let idx = sniff.wait_for("the e-stop frame", n, Duration::from_secs(5), |s| {
+                codec()
+                    .decode(&s.frame, Duration::ZERO)
+                    .is_ok_and(|d| matches!(d, Decoded::Command(c) if c.estop && c.counter == 3))
+            });
+            let estop_at = sniff.frames()[idx].at;
+            let zero = sniff.wait_for(
+                "zero setpoint after the e-stop",
+                idx,
+                Duration::from_secs(5),
+                |s| setpoint_of(&s.frame).is_some_and(|sp| is_zero(&sp)),
+            );
+            let frames = sniff.frames();
+            let between: Vec<&Seen> = frames[idx..zero]
+                .iter()
+                .filter(|s| setpoint_of(&s.frame).is_some())
+                .collect();
+            let enabled_between = between.len();
+            let reaction_s = wall(estop_at, frames[zero].at).as_secs_f64() * k;
+            eprintln!(
+                "e-stop over vcan: zero setpoint {:.3} s (clock) after the e-stop frame; {} setpoint(s) in between",
+                reaction_s, enabled_between
+            );
+            // Zero at the next tick that starts after the frame. The one setpoint allowed in
+            // between is a tick's that was already being computed when the frame arrived (the
+            // loop reads the bus between ticks): it leaves within one step's compute of the
+            // frame (4-12 ms in the guest), never a period later.
+            assert!(
+                enabled_between <= 1,
+                "zero at the next tick: {enabled_between} setpoints in between"
+            );
+            if let Some(s) = between.first() {
+                let after = wall(estop_at, s.at).as_secs_f64() * k;
+                eprintln!(
+                    "e-stop: the setpoint in between left {:.1} ms after the frame (a tick already computing)",
+                    after * 1e3
+                );
+                assert!(
+                    after <= 0.03,
+                    "a setpoint {after} s after the e-stop frame was not a tick already in progress"
+                );
+            }
+            assert!(reaction_s <= 0.1 + 0.03 + 0.02, "{reaction_s} s");
+            // Latched: released but not cleared, then a Track request: still zero.
+            surface.raw(&surface.command(4, ModeRequest::None, false, false));
+            surface.raw(&surface.command(5, ModeRequest::Track, false, false));
+            std::thread::sleep(Duration::from_millis(400));
+            let after = sniff.len();
+            assert!(
+                sniff.frames()[zero..after]
+                    .iter()
+                    .filter_map(|s| setpoint_of(&s.frame))
+                    .all(|sp| is_zero(&sp)),
+                "latched"
+            );
+            // Cleared, then Track: driving again.
+            surface.raw(&surface.command(6, ModeRequest::None, false, true));
+            let standby = sniff.wait_for(
+                "Standby after ClearEStop",
+                after,
+                Duration::from_secs(5),
+                |s| status_mode_of(&s.frame) == Some(StatusMode::Standby),
+            );
+            surface.raw(&surface.command(7, ModeRequest::Track, false, false));
+            sniff.wait_for(
+                "tracking after Track",
+                standby,
+                Duration::from_secs(5),
+                tracking,
+            );
+            run.signal("-TERM");
+            vehicle.signal("-TERM");
+            let r = run.json(Duration::from_secs(10));
+            let _ = vehicle.json(Duration::from_secs(10));
+            eprintln!(
+                "rejections counted by run: bad_crc {} wrong_dlc {} unknown_id {} repeated {}",
+                r["codec"]["bad_crc"],
+                r["codec"]["wrong_dlc"],
+                r["core"]["unknown_id"],
+                r["commands"]["repeated"]
+            );
+            assert_eq!(r["codec"]["bad_crc"], 1);
+            assert_eq!(r["codec"]["wrong_dlc"], 1);
+            // Ids outside the contract are dropped by the kernel's CAN_RAW_FILTER: never seen.
+            assert_eq!(r["core"]["unknown_id"], 0);
+            assert_eq!(r["commands"]["repeated"], 1);
+            assert_eq!(r["commands"]["estops"], 1);
+            assert_eq!(r["final_mode"], "tracking");
+        },
     );
-    // The real e-stop.
-    surface.raw(&surface.command(3, ModeRequest::None, true, false));
-    let idx = sniff.wait_for("the e-stop frame", n, Duration::from_secs(5), |s| {
-        codec()
-            .decode(&s.frame, Duration::ZERO)
-            .is_ok_and(|d| matches!(d, Decoded::Command(c) if c.estop && c.counter == 3))
-    });
-    let estop_at = sniff.frames()[idx].at;
-    let zero = sniff.wait_for(
-        "zero setpoint after the e-stop",
-        idx,
-        Duration::from_secs(5),
-        |s| setpoint_of(&s.frame).is_some_and(|sp| is_zero(&sp)),
-    );
-    let frames = sniff.frames();
-    let enabled_between = frames[idx..zero]
-        .iter()
-        .filter_map(|s| setpoint_of(&s.frame))
-        .count();
-    let reaction_s = wall(estop_at, frames[zero].at).as_secs_f64() * k;
-    eprintln!(
-        "e-stop over vcan: zero setpoint {:.3} s (clock) after the e-stop frame; {} setpoint(s) in between",
-        reaction_s, enabled_between
-    );
-    assert!(enabled_between <= 1, "zero at the next tick");
-    assert!(reaction_s <= 0.1 + 0.05, "{reaction_s} s");
-    // Latched: released but not cleared, then a Track request: still zero.
-    surface.raw(&surface.command(4, ModeRequest::None, false, false));
-    surface.raw(&surface.command(5, ModeRequest::Track, false, false));
-    std::thread::sleep(Duration::from_millis(400));
-    let after = sniff.len();
-    assert!(
-        sniff.frames()[zero..after]
-            .iter()
-            .filter_map(|s| setpoint_of(&s.frame))
-            .all(|sp| is_zero(&sp)),
-        "latched"
-    );
-    // Cleared, then Track: driving again.
-    surface.raw(&surface.command(6, ModeRequest::None, false, true));
-    let standby = sniff.wait_for(
-        "Standby after ClearEStop",
-        after,
-        Duration::from_secs(5),
-        |s| status_mode_of(&s.frame) == Some(StatusMode::Standby),
-    );
-    surface.raw(&surface.command(7, ModeRequest::Track, false, false));
-    sniff.wait_for(
-        "tracking after Track",
-        standby,
-        Duration::from_secs(5),
-        tracking,
-    );
-    run.signal("-TERM");
-    vehicle.signal("-TERM");
-    let r = run.json(Duration::from_secs(10));
-    let _ = vehicle.json(Duration::from_secs(10));
-    eprintln!(
-        "rejections counted by run: bad_crc {} wrong_dlc {} unknown_id {} repeated {}",
-        r["codec"]["bad_crc"],
-        r["codec"]["wrong_dlc"],
-        r["core"]["unknown_id"],
-        r["commands"]["repeated"]
-    );
-    assert_eq!(r["codec"]["bad_crc"], 1);
-    assert_eq!(r["codec"]["wrong_dlc"], 1);
-    // Ids outside the contract are dropped by the kernel's CAN_RAW_FILTER: never seen.
-    assert_eq!(r["core"]["unknown_id"], 0);
-    assert_eq!(r["commands"]["repeated"], 1);
-    assert_eq!(r["commands"]["estops"], 1);
-    assert_eq!(r["final_mode"], "tracking");
 }
 
 #[test]
 fn interface_down_and_up_the_runtime_recovers_and_resumes() {
-    let vcan = Vcan::new("bvcan5");
-    let sniff = Sniffer::start("bvcan5");
-    let safety = relaxed_safety();
-    let (run, vehicle) = loop_10hz("bvcan5", "1", Some(&safety), &[]);
-    let start = sniff.wait_for("tracking", 0, Duration::from_secs(20), tracking);
-    std::thread::sleep(Duration::from_millis(300));
-    vcan.set_up(false);
-    let down_at = SystemTime::now();
-    // 1.5 s: longer than the relaxed 1 s encoder timeout.
-    std::thread::sleep(Duration::from_millis(1500));
-    vcan.set_up(true);
-    let up_at = SystemTime::now();
-    let before = sniff.len();
-    // Setpoints on the bus again (the run re-opened its socket) ...
-    let back = sniff.wait_for(
-        "setpoints after the interface came up",
-        before,
-        Duration::from_secs(5),
-        |s| setpoint_of(&s.frame).is_some(),
+    timed(
+        "interface_down_and_up_the_runtime_recovers_and_resumes",
+        Duration::from_millis(100),
+        || {
+            let vcan = Vcan::new("bvcan5");
+            let sniff = Sniffer::start("bvcan5");
+            let safety = relaxed_safety();
+            let (run, vehicle) = loop_10hz("bvcan5", "1", Some(&safety), &[]);
+            let start = sniff.wait_for("tracking", 0, Duration::from_secs(20), tracking);
+            std::thread::sleep(Duration::from_millis(300));
+            vcan.set_up(false);
+            let down_at = SystemTime::now();
+            // 1.5 s: longer than the relaxed 1 s encoder timeout.
+            std::thread::sleep(Duration::from_millis(1500));
+            vcan.set_up(true);
+            let up_at = SystemTime::now();
+            let before = sniff.len();
+            // Setpoints on the bus again (the run re-opened its socket) ...
+            let back = sniff.wait_for(
+                "setpoints after the interface came up",
+                before,
+                Duration::from_secs(5),
+                |s| setpoint_of(&s.frame).is_some(),
+            );
+            let back_at = sniff.frames()[back].at;
+            eprintln!(
+                "interface down {:?}, then setpoints back {:?} after `ip link set up`",
+                wall(down_at, up_at),
+                wall(up_at, back_at)
+            );
+            // Both processes re-open with a back-off doubling from 20 ms to at most 500 ms
+            // (io::link::LinkConfig): the setpoints are back within one back-off step and one
+            // period of `up`.
+            let resume = wall(up_at, back_at);
+            assert!(
+                resume <= Duration::from_millis(500 + 100 + 100),
+                "setpoints back {resume:?} after `up` (bound: 500 ms back-off + a period + 100 ms)"
+            );
+            // ... the encoder loss during the outage stopped it (fault); reset and resume.
+            let surface = Surface::open("bvcan5");
+            sniff.wait_for(
+                "Fault status after the outage",
+                back,
+                Duration::from_secs(5),
+                |s| status_mode_of(&s.frame) == Some(StatusMode::Fault),
+            );
+            surface.raw(&surface.command(0, ModeRequest::Standby, false, false));
+            std::thread::sleep(Duration::from_millis(100));
+            surface.raw(&surface.command(1, ModeRequest::Track, false, false));
+            sniff.wait_for(
+                "tracking after Standby + Track",
+                back,
+                Duration::from_secs(5),
+                tracking,
+            );
+            run.signal("-TERM");
+            vehicle.signal("-TERM");
+            let r = run.json(Duration::from_secs(10));
+            let v = vehicle.json(Duration::from_secs(10));
+            assert!(start < back);
+            assert!(r["link"]["downs"].as_u64() >= Some(1), "{}", r["link"]);
+            assert!(r["link"]["opens"].as_u64() >= Some(2), "{}", r["link"]);
+            assert!(
+                v["link"]["opens"].as_u64() >= Some(2),
+                "vehicle-sim recovered too: {}",
+                v["link"]
+            );
+            assert_eq!(r["final_mode"], "tracking");
+        },
     );
-    let back_at = sniff.frames()[back].at;
-    eprintln!(
-        "interface down {:?}, then setpoints back {:?} after `ip link set up`",
-        wall(down_at, up_at),
-        wall(up_at, back_at)
-    );
-    // ... the encoder loss during the outage stopped it (fault); reset and resume.
-    let surface = Surface::open("bvcan5");
-    sniff.wait_for(
-        "Fault status after the outage",
-        back,
-        Duration::from_secs(5),
-        |s| status_mode_of(&s.frame) == Some(StatusMode::Fault),
-    );
-    surface.raw(&surface.command(0, ModeRequest::Standby, false, false));
-    std::thread::sleep(Duration::from_millis(100));
-    surface.raw(&surface.command(1, ModeRequest::Track, false, false));
-    sniff.wait_for(
-        "tracking after Standby + Track",
-        back,
-        Duration::from_secs(5),
-        tracking,
-    );
-    run.signal("-TERM");
-    vehicle.signal("-TERM");
-    let r = run.json(Duration::from_secs(10));
-    let v = vehicle.json(Duration::from_secs(10));
-    assert!(start < back);
-    assert!(r["link"]["downs"].as_u64() >= Some(1), "{}", r["link"]);
-    assert!(r["link"]["opens"].as_u64() >= Some(2), "{}", r["link"]);
-    assert!(
-        v["link"]["opens"].as_u64() >= Some(2),
-        "vehicle-sim recovered too: {}",
-        v["link"]
-    );
-    assert_eq!(r["final_mode"], "tracking");
 }

@@ -4,6 +4,7 @@
 //! `benthic replay`; `replay --onto` plays a recording's inputs with their original timing.
 
 use crate::harness::*;
+use crate::stall::timed;
 use benthic::io::candump::parse_log;
 use benthic::io::frame::RawFrame;
 use benthic::replay::mcap_log;
@@ -87,12 +88,16 @@ fn closed_loop_with(
     (rs, vs)
 }
 
-/// Case 1 (1 Hz, 100 cycles) at ×5, to the end (as the closed-loop test). The 10 Hz variant
-/// at ×5 exceeds Clarabel's time limit in the guest (0.5 × 100 ms / 5 = 10 ms of wall time).
+/// The time scale of the recorded Case 1 closed loops.
+const RECORDED_K: &str = "2";
+
+/// Case 1 (1 Hz, 100 cycles) at ×2, to the end (as the closed-loop test): a 500 ms wall period,
+/// so that the guest's ordinary stalls of tens of ms stay far from its deadline and from the
+/// relaxed 1 s (500 ms wall) sensor timeouts.
 fn recorded_loop(iface: &str, rec: &[&str]) -> (Value, Value) {
     let (rs, vs) = closed_loop(
         iface,
-        &["--time-scale", "5", "--max-duration-s", "300"],
+        &["--time-scale", RECORDED_K, "--max-duration-s", "300"],
         rec,
     );
     assert_eq!(rs["final_mode"], "done", "{rs}");
@@ -101,60 +106,66 @@ fn recorded_loop(iface: &str, rec: &[&str]) -> (Value, Value) {
 
 #[test]
 fn a_run_recording_over_vcan_replays_bit_exact() {
-    let _v = Vcan::new("bvcan8");
-    let d = dir();
-    let mcap = d.path().join("run.mcap");
-    let log = d.path().join("run.log");
-    let vmcap = d.path().join("vehicle.mcap");
-    let (rs, vs) = closed_loop_with(
-        "bvcan8",
-        &["--time-scale", "5", "--max-duration-s", "300"],
-        &[
-            "--record",
-            &mcap.display().to_string(),
-            "--candump",
-            &log.display().to_string(),
-        ],
-        &["--record", &vmcap.display().to_string()],
-    );
-    assert_eq!(rs["final_mode"], "done", "{rs}");
-    let ticks = rs["ticks"].as_u64().expect("ticks");
-    assert_eq!(rs["record"]["ticks"].as_u64(), Some(ticks));
-    assert_eq!(rs["record"]["errors"], 0);
-    // The vehicle's recording: the setpoints and status it received, its sensor frames, truth.
-    assert_eq!(vs["record"]["errors"], 0, "{vs}");
-    let vbuf = std::fs::read(&vmcap).expect("vehicle recording");
-    let vscan = mcap_log::scan(&vbuf, &vmcap).expect("scan");
-    assert!(vscan.loss.is_none());
-    assert_eq!(vscan.metadata[0].metadata["node"], "vehicle");
-    let count = |topic: &str| {
-        vscan
-            .messages
-            .iter()
-            .filter(|m| vscan.channels[&m.channel_id].topic == topic)
-            .count()
-    };
-    assert!(
-        count("/can/rx") as u64 >= 2 * ticks - 4,
-        "setpoint + status per tick"
-    );
-    assert!(count("/can/tx") > 100 * 150 && count("/truth/pose") > 100 * 9);
-    let v = replay_json(&["replay", &mcap.display().to_string(), "--check", "--json"]);
-    eprintln!(
-        "run over vcan: {ticks} ticks recorded; replay {:.1} s of log in {:.3} s; check {}",
-        v["duration_s"], v["wall_s"], v["check"]
-    );
-    assert_eq!(v["check"]["passed"], true, "{v}");
-    assert_eq!(v["check"]["mode"], "bit_exact");
-    assert_eq!(v["check"]["setpoints_identical"].as_u64(), Some(ticks));
-    assert_eq!(v["final_mode"], "done");
-    // The candump log written beside it has every frame the supervisor saw and sent.
-    let lines = parse_log(&std::fs::read_to_string(&log).expect("log")).expect("parses");
-    let setpoints = lines.iter().filter(|l| l.frame.id == 0x020).count() as u64;
-    assert_eq!(setpoints, ticks);
-    assert_eq!(
-        lines.len() as u64,
-        v["rx_frames"].as_u64().expect("rx") + 2 * ticks
+    timed(
+        "a_run_recording_over_vcan_replays_bit_exact",
+        Duration::from_millis(200),
+        || {
+            let _v = Vcan::new("bvcan8");
+            let d = dir();
+            let mcap = d.path().join("run.mcap");
+            let log = d.path().join("run.log");
+            let vmcap = d.path().join("vehicle.mcap");
+            let (rs, vs) = closed_loop_with(
+                "bvcan8",
+                &["--time-scale", RECORDED_K, "--max-duration-s", "300"],
+                &[
+                    "--record",
+                    &mcap.display().to_string(),
+                    "--candump",
+                    &log.display().to_string(),
+                ],
+                &["--record", &vmcap.display().to_string()],
+            );
+            assert_eq!(rs["final_mode"], "done", "{rs}");
+            let ticks = rs["ticks"].as_u64().expect("ticks");
+            assert_eq!(rs["record"]["ticks"].as_u64(), Some(ticks));
+            assert_eq!(rs["record"]["errors"], 0);
+            // The vehicle's recording: the setpoints and status it received, its sensor frames, truth.
+            assert_eq!(vs["record"]["errors"], 0, "{vs}");
+            let vbuf = std::fs::read(&vmcap).expect("vehicle recording");
+            let vscan = mcap_log::scan(&vbuf, &vmcap).expect("scan");
+            assert!(vscan.loss.is_none());
+            assert_eq!(vscan.metadata[0].metadata["node"], "vehicle");
+            let count = |topic: &str| {
+                vscan
+                    .messages
+                    .iter()
+                    .filter(|m| vscan.channels[&m.channel_id].topic == topic)
+                    .count()
+            };
+            assert!(
+                count("/can/rx") as u64 >= 2 * ticks - 4,
+                "setpoint + status per tick"
+            );
+            assert!(count("/can/tx") > 100 * 150 && count("/truth/pose") > 100 * 9);
+            let v = replay_json(&["replay", &mcap.display().to_string(), "--check", "--json"]);
+            eprintln!(
+                "run over vcan: {ticks} ticks recorded; replay {:.1} s of log in {:.3} s; check {}",
+                v["duration_s"], v["wall_s"], v["check"]
+            );
+            assert_eq!(v["check"]["passed"], true, "{v}");
+            assert_eq!(v["check"]["mode"], "bit_exact");
+            assert_eq!(v["check"]["setpoints_identical"].as_u64(), Some(ticks));
+            assert_eq!(v["final_mode"], "done");
+            // The candump log written beside it has every frame the supervisor saw and sent.
+            let lines = parse_log(&std::fs::read_to_string(&log).expect("log")).expect("parses");
+            let setpoints = lines.iter().filter(|l| l.frame.id == 0x020).count() as u64;
+            assert_eq!(setpoints, ticks);
+            assert_eq!(
+                lines.len() as u64,
+                v["rx_frames"].as_u64().expect("rx") + 2 * ticks
+            );
+        },
     );
 }
 
@@ -182,208 +193,268 @@ const TEN_HZ_30S: &[&str] = &[
     "30",
 ];
 
-#[test]
-fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
-    let _a = Vcan::new("bvcan9");
-    let d = dir();
-    let orig = d.path().join("orig.log");
-    closed_loop(
-        "bvcan9",
-        TEN_HZ_30S,
-        &["--candump", &orig.display().to_string()],
-    );
-    // The vehicle's side only: the inputs the supervisor received.
-    let text = std::fs::read_to_string(&orig).expect("log");
-    let inputs: String = text
-        .lines()
-        .filter(|l| !l.contains(" 020#") && !l.contains(" 200#"))
-        .map(|l| format!("{l}\n"))
-        .collect();
-    let input_log = d.path().join("inputs.log");
-    std::fs::write(&input_log, inputs).expect("write");
-
-    let _b = Vcan::new("bvcan10");
-    let listen = d.path().join("listen.log");
+/// A `benthic run` listening on a fresh `iface` (10 Hz Case 1 at ×2 with `extra` options) while
+/// canplayer plays `input_log` onto it: its enabled setpoints and its summary.
+fn listen_to(
+    input_log: &Path,
+    iface: &str,
+    dir: &Path,
+    extra: &[&str],
+) -> (Vec<(f64, f64)>, Value) {
+    let _v = Vcan::new(iface);
+    let listen = dir.join(format!("listen-{iface}.log"));
     let safety = relaxed_safety();
     let mut l = args(&[
         "run",
         "--iface",
-        "bvcan10",
+        iface,
         "--auto-start",
         "--safety",
         &safety,
         "--candump",
         &listen.display().to_string(),
-    ]);
-    l.extend(args(&[
         "--scenario",
         CASE1_10HZ,
         "--time-scale",
         "2",
         "--max-duration-s",
         "31",
-    ]));
+    ]);
+    l.extend(args(extra));
     let listener = Proc::spawn_logging("run (listener)", &l, "error");
     std::thread::sleep(Duration::from_millis(300));
     // canplayer's mapping is <interface to send on>=<interface in the log>.
     let st = Command::new("canplayer")
-        .args(["-I", &input_log.display().to_string(), "bvcan10=bvcan9"])
+        .args([
+            "-I",
+            &input_log.display().to_string(),
+            &format!("{iface}=bvcan9"),
+        ])
         .stdout(Stdio::null())
         .status()
         .expect("canplayer (Debian can-utils) must be installed");
     assert!(st.success(), "canplayer failed");
     let ls = listener.json(Duration::from_secs(60));
-    let a = enabled_setpoints(&orig);
-    let b = enabled_setpoints(&listen);
-    // The listener runs on for a moment after the inputs end (and stops): not compared.
+    (enabled_setpoints(&listen), ls)
+}
+
+/// (compared, max, mean, identical) of |Δsetpoint| between two runs' k-th enabled setpoints.
+/// The listener runs on for a moment after the inputs end (and stops): its last 5 are left out.
+fn compare(a: &[(f64, f64)], b: &[(f64, f64)]) -> (usize, f64, f64, usize) {
     let n = a.len().min(b.len()).saturating_sub(5);
     let diffs: Vec<f64> = a
         .iter()
-        .zip(&b)
+        .zip(b)
         .take(n)
         .map(|(x, y)| (x.0 - y.0).abs().max((x.1 - y.1).abs()))
         .collect();
     let max = diffs.iter().copied().fold(0.0, f64::max);
     let mean = diffs.iter().sum::<f64>() / n.max(1) as f64;
     let exact = diffs.iter().filter(|d| **d == 0.0).count();
-    eprintln!(
-        "canplayer replay: {} vs {} enabled ticks, |Δsetpoint| max {max:.4} mean {mean:.4} rad/s, {exact} identical; listener {}",
-        a.len(),
-        b.len(),
-        ls["final_mode"]
-    );
-    assert!(n > 250, "both runs tracked: {} vs {}", a.len(), b.len());
-    assert!(
-        max <= TOL_RAD_S,
-        "max |Δsetpoint| {max} rad/s > {TOL_RAD_S}"
-    );
-    assert!(
-        mean <= MEAN_TOL_RAD_S,
-        "mean |Δsetpoint| {mean} rad/s > {MEAN_TOL_RAD_S}"
+    (n, max, mean, exact)
+}
+
+#[test]
+fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
+    timed(
+        "canplayer_replay_onto_vcan_gives_the_original_setpoints",
+        Duration::from_millis(40),
+        || {
+            let _a = Vcan::new("bvcan9");
+            let d = dir();
+            let orig = d.path().join("orig.log");
+            closed_loop(
+                "bvcan9",
+                TEN_HZ_30S,
+                &["--candump", &orig.display().to_string()],
+            );
+            // The vehicle's side only: the inputs the supervisor received.
+            let text = std::fs::read_to_string(&orig).expect("log");
+            let inputs: String = text
+                .lines()
+                .filter(|l| !l.contains(" 020#") && !l.contains(" 200#"))
+                .map(|l| format!("{l}\n"))
+                .collect();
+            let input_log = d.path().join("inputs.log");
+            std::fs::write(&input_log, inputs).expect("write");
+
+            let (a, (b, ls)) = (
+                enabled_setpoints(&orig),
+                listen_to(&input_log, "bvcan10", d.path(), &[]),
+            );
+            let (n, max, mean, exact) = compare(&a, &b);
+            eprintln!(
+                "canplayer replay: {} vs {} enabled ticks, |Δsetpoint| max {max:.4} mean {mean:.4} rad/s, {exact} identical; listener {}",
+                a.len(),
+                b.len(),
+                ls["final_mode"]
+            );
+            assert!(n > 250, "both runs tracked: {} vs {}", a.len(), b.len());
+            assert!(
+                max <= TOL_RAD_S,
+                "max |Δsetpoint| {max} rad/s > {TOL_RAD_S}"
+            );
+            assert!(
+                mean <= MEAN_TOL_RAD_S,
+                "mean |Δsetpoint| {mean} rad/s > {MEAN_TOL_RAD_S}"
+            );
+            // Negative control: a listener that drops the wheel-speed correction (a real
+            // defect: the setpoints are the nominal speeds, a few % off) must fail the same
+            // comparison, or the tolerances could not tell a broken stack from a working one.
+            let (c, _) = listen_to(&input_log, "bvcan19", d.path(), &["--no-correction"]);
+            let (nc, cmax, cmean, _) = compare(&a, &c);
+            eprintln!(
+                "canplayer negative control (--no-correction listener): {nc} ticks compared, |Δsetpoint| max {cmax:.4} mean {cmean:.4} rad/s"
+            );
+            assert!(nc > 250, "the control listener tracked: {}", c.len());
+            // Measured: max 1.15 mean 0.79 rad/s (the working listener: max 0.13 mean 0.04).
+            assert!(
+                cmax > TOL_RAD_S,
+                "a listener without the correction is within the max tolerance ({cmax} <= {TOL_RAD_S} rad/s): the check cannot see it"
+            );
+            assert!(
+                cmean > MEAN_TOL_RAD_S,
+                "a listener without the correction is within the mean tolerance ({cmean} <= {MEAN_TOL_RAD_S} rad/s): the check cannot see it"
+            );
+        },
     );
 }
 
 #[test]
 fn a_candump_l_capture_of_a_closed_loop_is_read_by_benthic_replay() {
-    let _v = Vcan::new("bvcan11");
-    let d = dir();
-    let mut dump = Command::new("candump")
-        .args(["-l", "bvcan11"])
-        .current_dir(d.path())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("candump (Debian can-utils) must be installed");
-    std::thread::sleep(Duration::from_millis(200));
-    let (rs, _) = recorded_loop("bvcan11", &[]);
-    std::thread::sleep(Duration::from_millis(200));
-    let _ = Command::new("kill")
-        .args(["-INT", &dump.id().to_string()])
-        .status();
-    let _ = dump.wait();
-    let log = std::fs::read_dir(d.path())
-        .expect("dir")
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .find(|p| p.extension().is_some_and(|x| x == "log"))
-        .expect("candump -l wrote candump-*.log");
-    let safety = relaxed_safety();
-    let v = replay_json_any(&[
-        "replay",
-        &log.display().to_string(),
-        "--time-scale",
-        "5",
-        "--auto-start",
-        "--safety",
-        &safety,
-        "--check",
-        "--tolerance-rad-s",
-        "0.25",
-        "--json",
-    ]);
-    let c = &v["check"];
-    eprintln!(
-        "candump -l capture: {} ticks, {} input frames; setpoints within 0.25 rad/s {} of {}, max diff {}",
-        v["ticks"],
-        v["rx_frames"],
-        c["setpoints_within_tolerance"],
-        c["setpoints_compared"],
-        c["setpoint_max_diff_rad_s"]
+    timed(
+        "a_candump_l_capture_of_a_closed_loop_is_read_by_benthic_replay",
+        Duration::from_millis(200),
+        || {
+            let _v = Vcan::new("bvcan11");
+            let d = dir();
+            let mut dump = Command::new("candump")
+                .args(["-l", "bvcan11"])
+                .current_dir(d.path())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .expect("candump (Debian can-utils) must be installed");
+            std::thread::sleep(Duration::from_millis(200));
+            let (rs, _) = recorded_loop("bvcan11", &[]);
+            std::thread::sleep(Duration::from_millis(200));
+            let _ = Command::new("kill")
+                .args(["-INT", &dump.id().to_string()])
+                .status();
+            let _ = dump.wait();
+            let log = std::fs::read_dir(d.path())
+                .expect("dir")
+                .filter_map(Result::ok)
+                .map(|e| e.path())
+                .find(|p| p.extension().is_some_and(|x| x == "log"))
+                .expect("candump -l wrote candump-*.log");
+            let safety = relaxed_safety();
+            let v = replay_json_any(&[
+                "replay",
+                &log.display().to_string(),
+                // The capture's stamps are wall time: the loop's time scale maps them onto its
+                // clock.
+                "--time-scale",
+                RECORDED_K,
+                "--auto-start",
+                "--safety",
+                &safety,
+                "--check",
+                "--tolerance-rad-s",
+                "0.25",
+                "--json",
+            ]);
+            let c = &v["check"];
+            eprintln!(
+                "candump -l capture: {} ticks, {} input frames; setpoints within 0.25 rad/s {} of {}, max diff {}",
+                v["ticks"],
+                v["rx_frames"],
+                c["setpoints_within_tolerance"],
+                c["setpoints_compared"],
+                c["setpoint_max_diff_rad_s"]
+            );
+            assert_eq!(v["format"], "candump");
+            let ticks = rs["ticks"].as_u64().expect("ticks");
+            assert!(
+                v["ticks"].as_u64().expect("ticks").abs_diff(ticks) <= 2,
+                "{v}"
+            );
+            assert!(v["rx_frames"].as_u64().expect("rx") > 100 * 150, "{v}");
+            // The capture's setpoints are stamped when they reached the bus, a step's compute (×2)
+            // after their tick: the inferred ticks are late and can see an encoder frame more than the
+            // original ticks did. Measured: 112 of 112 within 0.25 rad/s, max 0.134 rad/s.
+            assert_eq!(c["setpoints_compared"], v["ticks"]);
+            let within = c["setpoints_within_tolerance"].as_f64().expect("n");
+            let compared = c["setpoints_compared"].as_f64().expect("n");
+            assert!(within >= 0.95 * compared, "{c}");
+            assert_eq!(v["final_mode"], "done", "{v}");
+        },
     );
-    assert_eq!(v["format"], "candump");
-    let ticks = rs["ticks"].as_u64().expect("ticks");
-    assert!(
-        v["ticks"].as_u64().expect("ticks").abs_diff(ticks) <= 2,
-        "{v}"
-    );
-    assert!(v["rx_frames"].as_u64().expect("rx") > 100 * 150, "{v}");
-    // The capture's setpoints are stamped when they reached the bus, a step's compute (×5)
-    // after their tick: the inferred ticks are late and can see an encoder frame more than the
-    // original ticks did. Measured: 112 of 112 within 0.25 rad/s, max 0.134 rad/s.
-    assert_eq!(c["setpoints_compared"], v["ticks"]);
-    let within = c["setpoints_within_tolerance"].as_f64().expect("n");
-    let compared = c["setpoints_compared"].as_f64().expect("n");
-    assert!(within >= 0.95 * compared, "{c}");
-    assert_eq!(v["final_mode"], "done", "{v}");
 }
 
 #[test]
 fn replay_onto_plays_the_recorded_inputs_with_their_timing() {
-    let _v = Vcan::new("bvcan12");
-    let d = dir();
-    let mcap = d.path().join("sim.mcap");
-    let st = Command::new(BIN)
-        .args(["sim", "--json", "--record", &mcap.display().to_string()])
-        .stdout(Stdio::null())
-        .status()
-        .expect("sim");
-    assert!(st.success());
-    let log = mcap_log::read(std::slice::from_ref(&mcap)).expect("read");
-    let recorded: Vec<RawFrame> = log
-        .events
-        .iter()
-        .filter_map(|e| match e {
-            benthic::replay::Event::Rx { frame, .. } => Some(*frame),
-            _ => None,
-        })
-        .collect();
-    let sniffer = Sniffer::start("bvcan12");
-    let v = replay_json(&[
-        "replay",
-        &mcap.display().to_string(),
-        "--onto",
-        "bvcan12",
-        "--rate",
-        "20",
-    ]);
-    std::thread::sleep(Duration::from_millis(200));
-    let seen = sniffer.frames();
-    let span = wall(seen[0].at, seen[seen.len() - 1].at).as_secs_f64();
-    let planned = log.duration().as_secs_f64() / 20.0;
-    eprintln!(
-        "replay --onto x20: {} frames in {span:.3} s (planned {planned:.3} s), late max {} ms",
-        seen.len(),
-        v["late_max_ms"]
-    );
-    assert_eq!(v["frames"].as_u64(), Some(recorded.len() as u64));
-    assert_eq!(v["send_errors"], 0);
-    assert_eq!(
-        seen.iter().map(|s| s.frame).collect::<Vec<_>>(),
-        recorded,
-        "the recorded inputs, in order, bit for bit"
-    );
-    let last_rx = log
-        .events
-        .iter()
-        .rev()
-        .find_map(|e| match e {
-            benthic::replay::Event::Rx { at, .. } => Some(at.as_secs_f64()),
-            _ => None,
-        })
-        .expect("rx");
-    let expect_span = last_rx / 20.0;
-    assert!(
-        (span - expect_span).abs() < 0.1 * expect_span + 0.05,
-        "{span} vs {expect_span}"
+    timed(
+        "replay_onto_plays_the_recorded_inputs_with_their_timing",
+        Duration::from_millis(50),
+        || {
+            let _v = Vcan::new("bvcan12");
+            let d = dir();
+            let mcap = d.path().join("sim.mcap");
+            let st = Command::new(BIN)
+                .args(["sim", "--json", "--record", &mcap.display().to_string()])
+                .stdout(Stdio::null())
+                .status()
+                .expect("sim");
+            assert!(st.success());
+            let log = mcap_log::read(std::slice::from_ref(&mcap)).expect("read");
+            let recorded: Vec<RawFrame> = log
+                .events
+                .iter()
+                .filter_map(|e| match e {
+                    benthic::replay::Event::Rx { frame, .. } => Some(*frame),
+                    _ => None,
+                })
+                .collect();
+            let sniffer = Sniffer::start("bvcan12");
+            let v = replay_json(&[
+                "replay",
+                &mcap.display().to_string(),
+                "--onto",
+                "bvcan12",
+                "--rate",
+                "20",
+            ]);
+            std::thread::sleep(Duration::from_millis(200));
+            let seen = sniffer.frames();
+            let span = wall(seen[0].at, seen[seen.len() - 1].at).as_secs_f64();
+            let planned = log.duration().as_secs_f64() / 20.0;
+            eprintln!(
+                "replay --onto x20: {} frames in {span:.3} s (planned {planned:.3} s), late max {} ms",
+                seen.len(),
+                v["late_max_ms"]
+            );
+            assert_eq!(v["frames"].as_u64(), Some(recorded.len() as u64));
+            assert_eq!(v["send_errors"], 0);
+            assert_eq!(
+                seen.iter().map(|s| s.frame).collect::<Vec<_>>(),
+                recorded,
+                "the recorded inputs, in order, bit for bit"
+            );
+            let last_rx = log
+                .events
+                .iter()
+                .rev()
+                .find_map(|e| match e {
+                    benthic::replay::Event::Rx { at, .. } => Some(at.as_secs_f64()),
+                    _ => None,
+                })
+                .expect("rx");
+            let expect_span = last_rx / 20.0;
+            assert!(
+                (span - expect_span).abs() < 0.1 * expect_span + 0.05,
+                "{span} vs {expect_span}"
+            );
+        },
     );
 }

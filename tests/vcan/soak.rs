@@ -5,34 +5,51 @@
 
 use crate::harness::*;
 use crate::inject::*;
+use crate::stall::{Window, timed};
 use std::time::{Duration, Instant};
 
 const K: f64 = 16.0;
 const TICKS: u64 = 3589;
 
+/// The python with the PyPI `mcap` reader (scripts/test-all.sh makes one). Unset, the soak
+/// FAILS, unless the python checks are skipped on purpose with `BENTHIC_SKIP_PYTHON=1`.
 fn python() -> Option<String> {
     match std::env::var("BENTHIC_PYTHON") {
         Ok(p) if !p.is_empty() => Some(p),
-        _ => {
+        _ if std::env::var("BENTHIC_SKIP_PYTHON").as_deref() == Ok("1") => {
             eprintln!(
-                "\n*** soak MCAP python-reader check SKIPPED: BENTHIC_PYTHON is unset \
-                 (scripts/test-all.sh sets it) ***\n"
+                "\n*** soak MCAP python-reader check SKIPPED on purpose: BENTHIC_SKIP_PYTHON=1 ***\n"
             );
             None
         }
+        _ => panic!(
+            "the soak's MCAP check needs BENTHIC_PYTHON, a python with the PyPI mcap reader \
+             (scripts/test-all.sh makes one); BENTHIC_SKIP_PYTHON=1 skips it on purpose"
+        ),
     }
 }
 
 #[test]
 fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
+    // Decided first: a missing reader fails now, not after the hour of mission.
+    let py = python();
+    // A stall of 300 ms wall (4.8 s of mission) is what its 10 s timeouts can take on top of
+    // an interface bounce.
+    timed("soak", Duration::from_millis(300), || soak(py.as_deref()));
+}
+
+fn soak(py: Option<&str>) {
     let vcan = Vcan::new("bvcan18");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/lawnmower-1h.toml");
-    // No surface node: no link watchdog. Sensor and drive-ack timeouts 5 s of mission time
-    // (0.3 s wall at x16: guest stalls and the interface bounces stay below them).
+    // No surface node: no link watchdog. Sensor and drive-ack timeouts 10 s of mission time
+    // (625 ms wall at x16): an interface bounce (50 ms down, then `ip` and a re-open back-off
+    // of at most 31 ms at x16, ~100-200 ms wall in all) and the guest's ordinary stalls stay
+    // below them; the 0.5 s encoder silences the vehicle injects must be ridden through.
     let safety = safety_file(
         "soak",
-        "start = \"auto\"\nlink_timeout_s = 0.0\nencoder_timeout_s = 5.0\nins_timeout_s = 5.0\ndrive_ack_timeout_s = 5.0\n",
+        "start = \"auto\"\nlink_timeout_s = 0.0\nencoder_timeout_s = 10.0\nins_timeout_s = 10.0\ndrive_ack_timeout_s = 10.0\n",
     );
+    let machine = Window::start();
     let mcap = std::env::temp_dir().join(format!("benthic-soak-{}.mcap", std::process::id()));
     let k = K.to_string();
     let mut v = args(&[
@@ -160,14 +177,29 @@ fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_c
         "RSS {rss0} -> {rss1} KiB (bound +2 MiB after warm-up)"
     );
     // The guest's one emulated CPU runs both processes, the recorder and the injections at
-    // x16 (a 62.5 ms wall period): a few ticks leave late, hardly any is skipped.
-    assert!(
-        missed * 200 <= ticks,
-        "missed ticks {missed} of {ticks} (bound 0.5 %)"
+    // x16 (a 62.5 ms wall period, 50 ms deadline): a few ticks leave late, hardly any is
+    // skipped. Ticks the machine's own stalls skipped or delayed (the stall watcher's record)
+    // are not benthic's; the rest are bounded.
+    let period_wall = Duration::from_secs_f64(1.0 / K);
+    let (ex_missed, ex_late) = machine.explained(period_wall, period_wall.mul_f64(0.8));
+    let (own_missed, own_over) = (
+        missed.saturating_sub(ex_missed),
+        over.saturating_sub(ex_late),
     );
-    assert!(over * 20 <= ticks, "overruns {over} of {ticks} (bound 5 %)");
+    eprintln!(
+        "soak deadlines: missed {missed} ({ex_missed} explained by machine stalls), overruns {over} ({ex_late} explained); machine: {}",
+        machine.summary()
+    );
+    assert!(
+        own_missed * 200 <= ticks,
+        "missed ticks {own_missed} of {ticks} not explained by machine stalls (bound 0.5 %)"
+    );
+    assert!(
+        own_over * 20 <= ticks,
+        "overruns {own_over} of {ticks} not explained by machine stalls (bound 5 %)"
+    );
     // The MCAP: finished (summary), readable to the end, one tick message per tick.
-    if let Some(py) = python() {
+    if let Some(py) = py {
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/mcap_check.py");
         let out = std::process::Command::new(&py)
             .args([script, &mcap.display().to_string()])

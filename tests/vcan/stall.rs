@@ -1,0 +1,230 @@
+//! Host-stall accounting for the timing-sensitive vcan tests: a real-time watcher thread that
+//! measures how long the machine (the User-Mode-Linux guest, or the host when native) did not
+//! run anything, and `timed`, which tells a benthic failure from an environment failure by it.
+//!
+//! Why: these tests run real processes on a real clock. On a shared CI machine the guest can be
+//! frozen by its host for hundreds of ms; at `--time-scale K` that freeze is K times longer on
+//! the processes' clocks, long enough to trip a sensor timeout or miss a deadline that no
+//! vehicle computer would miss. The watcher runs at SCHED_FIFO priority 99 inside the guest, so
+//! nothing in the guest (benthic included: a busy loop there cannot delay it) explains a late
+//! wake-up of it: a late wake-up is the machine not running the guest, or its kernel stuck in
+//! host I/O. A test that fails while the watcher saw no stall beyond the test's tolerance is a
+//! benthic failure and fails at once; one that fails during such a stall is re-run (at most
+//! [`ATTEMPTS`] times, each reported), and if every attempt meets a stall the test fails as an
+//! ENVIRONMENT ERROR with the measured stalls: never a silent skip, never a pass.
+
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+/// How often the watcher wakes up: late wake-ups shorter than this are not resolved.
+const TICK: Duration = Duration::from_millis(2);
+/// Late wake-ups recorded as stalls (shorter ones are scheduling noise).
+const RECORD_OVER: Duration = Duration::from_millis(10);
+/// Attempts of a timing-sensitive test before an environment error.
+pub const ATTEMPTS: u32 = 3;
+
+/// One stall: when the watcher should have woken up, and how late it did.
+#[derive(Debug, Clone, Copy)]
+pub struct Stall {
+    pub at: Instant,
+    pub late: Duration,
+}
+
+struct Watcher {
+    stalls: Mutex<Vec<Stall>>,
+    realtime: AtomicBool,
+}
+
+fn watcher() -> &'static Watcher {
+    static W: OnceLock<&'static Watcher> = OnceLock::new();
+    W.get_or_init(|| {
+        let w: &'static Watcher = Box::leak(Box::new(Watcher {
+            stalls: Mutex::new(Vec::new()),
+            realtime: AtomicBool::new(false),
+        }));
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::Builder::new()
+            .name("stall-watcher".into())
+            .spawn(move || {
+                let rt = set_realtime();
+                w.realtime.store(rt, Ordering::Relaxed);
+                let _ = tx.send(());
+                loop {
+                    let due = Instant::now() + TICK;
+                    std::thread::sleep(TICK);
+                    let late = Instant::now().saturating_duration_since(due);
+                    if late >= RECORD_OVER
+                        && let Ok(mut s) = w.stalls.lock()
+                    {
+                        // Bounded: a pathological host cannot grow the test's memory.
+                        if s.len() >= 100_000 {
+                            s.drain(..50_000);
+                        }
+                        s.push(Stall { at: due, late });
+                    }
+                }
+            })
+            .expect("stall watcher thread");
+        let _ = rx.recv_timeout(Duration::from_secs(5));
+        if !w.realtime.load(Ordering::Relaxed) {
+            eprintln!(
+                "stall watcher: could not get SCHED_FIFO (not root?): it runs at normal \
+                 priority, so a process busy in the guest can also delay it"
+            );
+        }
+        w
+    })
+}
+
+/// SCHED_FIFO 99 for the calling thread (root in the guest, or CAP_SYS_NICE natively).
+fn set_realtime() -> bool {
+    let p = libc::sched_param { sched_priority: 99 };
+    // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) == 0 }
+}
+
+/// A stretch of time over which stalls are collected.
+pub struct Window {
+    from: Instant,
+}
+
+impl Window {
+    pub fn start() -> Self {
+        watcher();
+        Self {
+            from: Instant::now(),
+        }
+    }
+
+    /// Stalls since the window started.
+    pub fn stalls(&self) -> Vec<Stall> {
+        watcher()
+            .stalls
+            .lock()
+            .map(|s| s.iter().filter(|x| x.at >= self.from).copied().collect())
+            .unwrap_or_default()
+    }
+
+    pub fn worst(&self) -> Duration {
+        self.stalls()
+            .iter()
+            .map(|s| s.late)
+            .max()
+            .unwrap_or(Duration::ZERO)
+    }
+
+    /// Ticks of a loop with wall period `period` that the recorded stalls alone make it skip
+    /// (a stall of L skips ⌊L / period⌋ ticks) and ticks they make late beyond `deadline`
+    /// (each stall of at least `deadline` delays one tick past it): what a run's deadline
+    /// counters may show without benthic being slow.
+    pub fn explained(&self, period: Duration, deadline: Duration) -> (u64, u64) {
+        let s = self.stalls();
+        let missed = s
+            .iter()
+            .map(|x| (x.late.as_nanos() / period.as_nanos().max(1)) as u64)
+            .sum();
+        let late = s.iter().filter(|x| x.late >= deadline).count() as u64;
+        (missed, late)
+    }
+
+    pub fn summary(&self) -> String {
+        let s = self.stalls();
+        let total: Duration = s.iter().map(|x| x.late).sum();
+        format!(
+            "{} stall(s) >= {} ms in {:.1} s, worst {:.0} ms, total {:.0} ms",
+            s.len(),
+            RECORD_OVER.as_millis(),
+            self.from.elapsed().as_secs_f64(),
+            self.worst().as_secs_f64() * 1e3,
+            total.as_secs_f64() * 1e3
+        )
+    }
+}
+
+fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<String>()
+        .cloned()
+        .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_else(|| "(non-string panic)".into())
+}
+
+/// Runs a timing-sensitive test body. `tolerance` is the longest machine stall (wall time) the
+/// body's assertions are built to absorb: a failure with no stall beyond it is benthic's and
+/// propagates at once; a failure during a longer stall is the environment's: the body runs
+/// again, and after [`ATTEMPTS`] such failures the test fails as an environment error.
+pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
+    let mut seen = Vec::new();
+    for attempt in 1..=ATTEMPTS {
+        let w = Window::start();
+        let r = catch_unwind(AssertUnwindSafe(&body));
+        let worst = w.worst();
+        match r {
+            Ok(v) => {
+                eprintln!(
+                    "{name}: passed (attempt {attempt}); machine: {} (tolerance {} ms)",
+                    w.summary(),
+                    tolerance.as_millis()
+                );
+                return v;
+            }
+            Err(p) if worst > tolerance => {
+                let why = panic_text(&*p);
+                eprintln!(
+                    "\n*** {name}: attempt {attempt} of {ATTEMPTS} failed while the machine \
+                     stalled {:.0} ms (> {} ms tolerance): environment, not benthic; {}\n    \
+                     failure was: {why}\n",
+                    worst.as_secs_f64() * 1e3,
+                    tolerance.as_millis(),
+                    w.summary()
+                );
+                seen.push(format!(
+                    "attempt {attempt}: {}; failure: {why}",
+                    w.summary()
+                ));
+            }
+            Err(p) => {
+                eprintln!(
+                    "\n*** {name}: BENTHIC FAILURE (attempt {attempt}): the machine stalled at \
+                     most {:.0} ms, within the {} ms tolerance; {}\n",
+                    worst.as_secs_f64() * 1e3,
+                    tolerance.as_millis(),
+                    w.summary()
+                );
+                resume_unwind(p);
+            }
+        }
+    }
+    panic!(
+        "ENVIRONMENT ERROR (not a benthic failure): {name} failed in each of {ATTEMPTS} \
+         attempts while the machine stalled beyond the test's {} ms tolerance:\n  {}",
+        tolerance.as_millis(),
+        seen.join("\n  ")
+    );
+}
+
+#[test]
+fn stall_watcher_sees_a_frozen_process_and_not_a_busy_one() {
+    // Freezing this whole process (SIGSTOP from outside, then SIGCONT) stops the watcher as a
+    // frozen guest does.
+    let w = Window::start();
+    std::thread::sleep(Duration::from_millis(50));
+    let pid = std::process::id().to_string();
+    let mut k = std::process::Command::new("sh")
+        .args([
+            "-c",
+            &format!("kill -STOP {pid}; sleep 0.3; kill -CONT {pid}"),
+        ])
+        .spawn()
+        .expect("sh");
+    k.wait().expect("sh ran");
+    std::thread::sleep(Duration::from_millis(50));
+    let worst = w.worst();
+    eprintln!("stall watcher self-test: SIGSTOP 300 ms -> {}", w.summary());
+    assert!(
+        worst >= Duration::from_millis(250),
+        "the watcher missed a 300 ms freeze: {}",
+        w.summary()
+    );
+}
