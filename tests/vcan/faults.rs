@@ -236,8 +236,12 @@ fn usbl_outliers_are_rejected_and_counted_and_late_fixes_are_used() {
                 Some(jumped),
                 "every jump rejected, no genuine fix: {usbl}"
             );
+            // Every USBL fix is late (3-7 s of acoustic latency, +1.5 s injected from 30 s):
+            // all the accepted ones were applied in the past. The last fix the vehicle delayed
+            // can still be in flight when the test stops both processes.
             assert!(
-                usbl["delayed"].as_u64() >= Some(delayed),
+                usbl["delayed"] == usbl["accepted"]
+                    && usbl["delayed"].as_u64() >= Some(delayed.saturating_sub(1)),
                 "the late fixes were applied in the past: {usbl}"
             );
             assert_eq!(i["rejected_too_old"], 0, "late fixes used");
