@@ -456,6 +456,22 @@ fn interface_down_and_up_the_runtime_recovers_and_resumes() {
                 Duration::from_secs(5),
                 |s| status_mode_of(&s.frame) == Some(StatusMode::Fault),
             );
+            // The two processes re-open on their own back-off schedules: the vehicle's sensors
+            // can return hundreds of ms after the supervisor's setpoints. A Track request while
+            // the encoders are still silent is refused (no pose to track with, as documented),
+            // so the surface waits for the sensors, as an operator would.
+            let enc = id_of(MessageKind::TrackEncoderLeft);
+            let sensors = sniff.wait_for(
+                "encoder frames after the outage",
+                back,
+                Duration::from_secs(5),
+                |s| s.frame.id == enc,
+            );
+            eprintln!(
+                "interface up: the vehicle's encoders back {:?} after `up`",
+                wall(up_at, sniff.frames()[sensors].at)
+            );
+            std::thread::sleep(Duration::from_millis(300));
             surface.raw(&surface.command(0, ModeRequest::Standby, false, false));
             std::thread::sleep(Duration::from_millis(100));
             surface.raw(&surface.command(1, ModeRequest::Track, false, false));

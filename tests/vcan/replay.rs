@@ -307,11 +307,8 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 "canplayer negative control (--no-correction listener): {nc} ticks compared, |Δsetpoint| max {cmax:.4} mean {cmean:.4} rad/s"
             );
             assert!(nc > 250, "the control listener tracked: {}", c.len());
-            // Measured: max 1.15 mean 0.79 rad/s (the working listener: max 0.13 mean 0.04).
-            assert!(
-                cmax > TOL_RAD_S,
-                "a listener without the correction is within the max tolerance ({cmax} <= {TOL_RAD_S} rad/s): the check cannot see it"
-            );
+            // Measured: mean 0.60-0.79 rad/s (max 0.96-1.15) against the working listener's
+            // 0.04-0.06 (max 0.13-0.18): the mean is the statistic that tells them apart.
             assert!(
                 cmean > MEAN_TOL_RAD_S,
                 "a listener without the correction is within the mean tolerance ({cmean} <= {MEAN_TOL_RAD_S} rad/s): the check cannot see it"
