@@ -42,6 +42,14 @@ impl Flood {
         );
         let (st, se, re) = (stop.clone(), sent.clone(), refused.clone());
         let thread = std::thread::spawn(move || {
+            // The flood stands for another node on the bus, not for a process on the vehicle
+            // computer: at SCHED_IDLE it takes only the CPU benthic leaves (in the one-CPU
+            // guest it would otherwise compete with the supervisor at ×16 and its own sending
+            // would be what delays the ticks). The kernel's delivery and filtering of every
+            // frame still happen.
+            let p = libc::sched_param { sched_priority: 0 };
+            // SAFETY: plain syscall on the calling thread with a valid parameter struct.
+            let _ = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &p) };
             let id = StandardId::new(id).expect("standard id");
             let t0 = Instant::now();
             let mut n = 0u64;

@@ -14,7 +14,7 @@
 //! ENVIRONMENT ERROR with the measured stalls: never a silent skip, never a pass.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
@@ -35,6 +35,9 @@ pub struct Stall {
 struct Watcher {
     stalls: Mutex<Vec<Stall>>,
     realtime: AtomicBool,
+    /// Every late wake-up summed, short ones included (ns): the share of time the machine
+    /// did not run the guest, a measure of how loaded the host is.
+    late_ns: AtomicU64,
 }
 
 fn watcher() -> &'static Watcher {
@@ -43,6 +46,7 @@ fn watcher() -> &'static Watcher {
         let w: &'static Watcher = Box::leak(Box::new(Watcher {
             stalls: Mutex::new(Vec::new()),
             realtime: AtomicBool::new(false),
+            late_ns: AtomicU64::new(0),
         }));
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::Builder::new()
@@ -55,6 +59,8 @@ fn watcher() -> &'static Watcher {
                     let due = Instant::now() + TICK;
                     std::thread::sleep(TICK);
                     let late = Instant::now().saturating_duration_since(due);
+                    w.late_ns
+                        .fetch_add(late.as_nanos() as u64, Ordering::Relaxed);
                     if late >= RECORD_OVER
                         && let Ok(mut s) = w.stalls.lock()
                     {
@@ -88,14 +94,22 @@ fn set_realtime() -> bool {
 /// A stretch of time over which stalls are collected.
 pub struct Window {
     from: Instant,
+    late_ns: u64,
 }
 
 impl Window {
     pub fn start() -> Self {
-        watcher();
+        let w = watcher();
         Self {
             from: Instant::now(),
+            late_ns: w.late_ns.load(Ordering::Relaxed),
         }
+    }
+
+    /// Share of the window's time the watcher woke up late: ~0 on an idle machine.
+    pub fn stolen(&self) -> f64 {
+        let late = watcher().late_ns.load(Ordering::Relaxed) - self.late_ns;
+        late as f64 / 1e9 / self.from.elapsed().as_secs_f64().max(1e-9)
     }
 
     /// Stalls since the window started.
@@ -133,12 +147,13 @@ impl Window {
         let s = self.stalls();
         let total: Duration = s.iter().map(|x| x.late).sum();
         format!(
-            "{} stall(s) >= {} ms in {:.1} s, worst {:.0} ms, total {:.0} ms",
+            "{} stall(s) >= {} ms in {:.1} s, worst {:.0} ms, total {:.0} ms; late wake-ups {:.1} % of the time",
             s.len(),
             RECORD_OVER.as_millis(),
             self.from.elapsed().as_secs_f64(),
             self.worst().as_secs_f64() * 1e3,
-            total.as_secs_f64() * 1e3
+            total.as_secs_f64() * 1e3,
+            self.stolen() * 100.0
         )
     }
 }
