@@ -78,17 +78,25 @@ fn clock_jumps_forward_stop_on_stale_sensors_and_backward_ones_are_held_and_coun
     // A frame stamped an hour before the last tick (a wall-clock step under a kernel stamp)
     // is moved up to it: it can neither expire a watchdog nor rewind the estimator.
     l.ticks(5);
-    let enc = l.core.codec().encode_sensor(
-        &crate::inputs::SensorInput::Encoder {
-            track: Track::Left,
-            wheel_speed_rad_s: 1.0,
-            ticks: 0,
-        },
-        Duration::ZERO,
+    let f = l
+        .core
+        .codec()
+        .encode_sensor(
+            &crate::inputs::SensorInput::Encoder {
+                track: Track::Left,
+                wheel_speed_rad_s: 1.0,
+                ticks: 0,
+            },
+            Duration::ZERO,
+        )
+        .expect("a valid encoder frame encodes");
+    let before = l.core.stats().sensor_inputs;
+    l.core.on_frame(&f, Duration::ZERO);
+    assert_eq!(
+        l.core.stats().sensor_inputs,
+        before + 1,
+        "the hour-old frame is accepted at the last tick's time, not rejected as too old"
     );
-    if let Ok(f) = enc {
-        l.core.on_frame(&f, Duration::ZERO);
-    }
     assert_eq!(l.ticks(1)[0].out.mode, Mode::Tracking);
     // Forwards: the tick time jumps 2 s with no frame in between (a stall, or a clock step):
     // the sensors are 2 s old, a fast stop: zero within 2 ticks, then Fault.

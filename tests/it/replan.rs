@@ -114,8 +114,7 @@ fn bad_terrain_file_names_line_and_column() {
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("bad.asc") && err.contains('8') && err.contains('3'),
-        "{err}"
-    );
+    // The 'x' is line 8, column 3 of the file: `path:line:column:` as compilers print it
+    // (stderr also carries a timestamp, so loose digit checks would always pass).
+    assert!(err.contains("bad.asc:8:3:"), "{err}");
 }
