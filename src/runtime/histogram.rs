@@ -143,16 +143,14 @@ mod tests {
         );
     }
 
+    /// The "4 KiB" of the module comment. That it stays 4 KiB whatever the run length (no
+    /// allocation per sample) is `tests/histogram_no_alloc.rs`, with a counting allocator.
     #[test]
-    fn memory_is_fixed_whatever_the_run_length() {
-        let mut h = LatencyHistogram::new();
-        let before = std::mem::size_of_val(&*h.counts);
-        for i in 0..1_000_000u64 {
-            h.record(Duration::from_nanos(i * 7919 % 50_000_000));
-        }
-        assert_eq!(std::mem::size_of_val(&*h.counts), before);
-        assert_eq!(before, 4096);
-        assert_eq!(h.count(), 1_000_000);
+    fn the_bins_take_4_kib() {
+        assert_eq!(
+            std::mem::size_of_val(&*LatencyHistogram::new().counts),
+            4096
+        );
     }
 
     #[test]
