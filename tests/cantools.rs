@@ -2,7 +2,8 @@
 //! (`tests/cantools_check.py`), in both directions.
 //!
 //! Needs `BENTHIC_PYTHON` = a python with cantools. Without it the test fails, unless
-//! `BENTHIC_SKIP_CANTOOLS=1` says to skip.
+//! `BENTHIC_SKIP_PYTHON=1` says to skip (`tests/common/python.rs`, the rule every test binary
+//! shares).
 
 use benthic::inputs::{SensorInput, Track};
 use benthic::io::crc::frame_crc;
@@ -24,21 +25,11 @@ const HEADING_MAX_RAD: f64 = 31_416.0e-4;
 
 const SENT_AT: Duration = Duration::from_secs(1000);
 
+#[path = "common/python.rs"]
+mod python_env;
+
 fn python() -> Option<String> {
-    match std::env::var("BENTHIC_PYTHON") {
-        Ok(p) if !p.is_empty() => return Some(p),
-        _ => {}
-    }
-    if std::env::var("BENTHIC_SKIP_CANTOOLS").as_deref() == Ok("1") {
-        eprintln!("cantools cross-check skipped: BENTHIC_SKIP_CANTOOLS=1");
-        return None;
-    }
-    panic!(
-        "the cantools cross-check needs BENTHIC_PYTHON, a python with cantools installed:\n  \
-         python3 -m venv .venv && .venv/bin/pip install cantools\n  \
-         BENTHIC_PYTHON=$PWD/.venv/bin/python cargo test --test cantools\n\
-         (or set BENTHIC_SKIP_CANTOOLS=1 to skip it deliberately)"
-    );
+    python_env::python("cantools cross-check")
 }
 
 fn manifest(rel: &str) -> PathBuf {

@@ -5,6 +5,8 @@ mod closed_loop;
 mod config;
 mod disturbance;
 mod fuzz;
+#[path = "../common/python.rs"]
+mod python_env;
 mod record;
 mod record_python;
 mod replan;

@@ -3,7 +3,8 @@
 //! of log missing, and readable by the Python reader after `benthic replay --recover`.
 //!
 //! Needs `BENTHIC_PYTHON` = a python with `mcap` (scripts/test-all.sh makes one). Without it the
-//! Python checks are skipped with a message (a plain `cargo test`); the rest still runs.
+//! Python checks FAIL, unless `BENTHIC_SKIP_PYTHON=1` asks to skip them (`tests/common/python.rs`,
+//! the rule every test binary shares); the Rust-side checks run either way.
 
 use super::record::{benthic, record_case1, run_ok};
 use benthic::record::channels;
@@ -15,16 +16,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 fn python() -> Option<String> {
-    match std::env::var("BENTHIC_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            eprintln!(
-                "\n*** MCAP python-reader check SKIPPED: BENTHIC_PYTHON is unset (scripts/test-all.sh \
-                 sets it to a venv with mcap) ***\n"
-            );
-            None
-        }
-    }
+    crate::python_env::python("MCAP python-reader check")
 }
 
 /// The Python reader's view of a file.
