@@ -1,19 +1,23 @@
 //! libFuzzer target: the supervisor's input path. A Case 1 mission runs in process (vehicle node
 //! and runtime core exchanging real frames); after one second of tracking, the fuzz input is put
 //! on the bus as extra frames between the vehicle's (any id, 1 in 2 a contract id; any DLC and
-//! payload; 0–50 ms apart), then one more second. Every setpoint frame the core sends must decode
-//! to finite wheel speeds within the frame's limit.
+//! payload; 0–50 ms apart), then one more second. Every tick must send a setpoint within the
+//! controller's limit after correction (u_max through f⁻¹, 4.578 rad/s for Case 1 — not just the
+//! frame's ±30, which the core clamps to anyway) and a status frame without an Internal bit of
+//! the core's (non-finite setpoint, encode failure); the vehicle may stop only for what garbage
+//! can legitimately cause (the checks of `tests/it/fuzz.rs`); one tick per period.
 #![no_main]
 
 use benthic::correction::Calibration;
+use benthic::inputs::Track;
 use benthic::io::dbc::Codec;
-use benthic::io::frame::{Decoded, RawFrame};
+use benthic::io::frame::{Decoded, FaultBits, RawFrame};
 use benthic::record::{RecordError, RecordSummary, Recorder};
 use benthic::runtime::core::{RuntimeCore, Tick};
 use benthic::runtime::inproc::InProcLoop;
 use benthic::runtime::mission::{Mission, StartMode};
 use benthic::runtime::vehicle::{VehicleConfig, VehicleSim};
-use benthic::safety::SafetyConfig;
+use benthic::safety::{Mode, SafetyConfig, StopReason};
 use benthic::scenario::Scenario;
 use benthic::supervisor::{ControllerChoice, Supervisor};
 use libfuzzer_sys::fuzz_target;
@@ -28,18 +32,64 @@ fn codec() -> Codec {
 
 const CONTRACT: [u16; 8] = [0x010, 0x020, 0x100, 0x101, 0x110, 0x111, 0x120, 0x200];
 
-/// Checks every setpoint the core sends.
-struct Check(Codec);
+/// The stops garbage may cause: accepted frames carry values a real node could send.
+const GARBAGE_CAN_CAUSE: [StopReason; 4] = [
+    StopReason::DriveUnresponsive,
+    StopReason::EStop,
+    StopReason::Hold,
+    StopReason::OperatorStop,
+];
+
+/// The largest setpoint the supervisor can command: u_max through the correction, either
+/// track and direction, plus half the DBC's 0.001 rad/s step.
+fn setpoint_limit(sup: &Supervisor) -> f64 {
+    let u = sup.config().limits.u_max_rad_s;
+    let mut lim: f64 = 0.0;
+    for t in [Track::Left, Track::Right] {
+        for w in [u, -u] {
+            lim = lim.max(sup.correct(t, w).0.abs());
+        }
+    }
+    lim + 0.5e-3
+}
+
+/// Checks every tick the core makes.
+struct Check {
+    codec: Codec,
+    limit: f64,
+    ticks: u64,
+}
 
 impl Recorder for Check {
     fn rx(&mut self, _: &RawFrame, _: Duration) {}
-    fn tx(&mut self, f: &RawFrame, _: Duration) {
-        if let Ok(Decoded::Setpoint(s)) = self.0.decode(f, Duration::ZERO) {
-            let ok = |w: f64| w.is_finite() && w.abs() <= 30.0;
-            assert!(ok(s.left_rad_s) && ok(s.right_rad_s), "setpoint {s:?}");
+    fn tx(&mut self, _: &RawFrame, _: Duration) {}
+    fn tick(&mut self, _: Duration, t: &Tick, _: &Supervisor) {
+        self.ticks += 1;
+        let Ok(Decoded::Setpoint(s)) = self.codec.decode(&t.setpoint, Duration::ZERO) else {
+            panic!("setpoint frame {:?}", t.setpoint);
+        };
+        let ok = |w: f64| w.abs() <= self.limit;
+        assert!(
+            ok(s.left_rad_s) && ok(s.right_rad_s),
+            "setpoint {s:?} > {}",
+            self.limit
+        );
+        let status = t.status.as_ref().expect("a status every tick");
+        let Ok(Decoded::Status(st)) = self.codec.decode(status, Duration::ZERO) else {
+            panic!("status frame {status:?}");
+        };
+        // Internal is also DriveUnresponsive's bit; the core adds it only on its own errors.
+        let internal = st.faults.contains(FaultBits::INTERNAL);
+        assert_eq!(
+            internal,
+            t.out.faults.contains(FaultBits::INTERNAL),
+            "core Internal"
+        );
+        match t.out.stop_reason {
+            Some(why) => assert!(GARBAGE_CAN_CAUSE.contains(&why), "stopped: {why:?}"),
+            None => assert_eq!(t.out.mode, Mode::Tracking),
         }
     }
-    fn tick(&mut self, _: Duration, _: &Tick, _: &Supervisor) {}
     fn finish(&mut self) -> Result<RecordSummary, RecordError> {
         Ok(RecordSummary::default())
     }
@@ -52,21 +102,40 @@ fn rig() -> InProcLoop {
     let m = Mission::new(s, Some(Duration::from_millis(100)), StartMode::Flying).expect("mission");
     let cal = Calibration::paper_2024();
     let sup = m
-        .supervisor(ControllerChoice::MpcAkf, true, &cal, &SafetyConfig::unattended(), 1.0)
+        .supervisor(
+            ControllerChoice::MpcAkf,
+            true,
+            &cal,
+            &SafetyConfig::unattended(),
+            1.0,
+        )
         .expect("supervisor");
     let launch = m.launch_setpoints(&cal, true);
     let core = RuntimeCore::new(codec(), sup);
-    let sim = VehicleSim::new(codec(), m, launch, VehicleConfig::default())
-        .expect("vehicle");
+    let sim = VehicleSim::new(codec(), m, launch, VehicleConfig::default()).expect("vehicle");
     InProcLoop::new(core, sim)
 }
 
 fuzz_target!(|data: &[u8]| {
     let mut l = rig();
-    let mut check = Check(codec());
+    let mut warm = Check {
+        codec: codec(),
+        limit: f64::INFINITY,
+        ticks: 0,
+    };
     for _ in 0..100 {
-        l.step(&mut check);
+        l.step(&mut warm);
     }
+    assert_eq!(
+        l.core().mode(),
+        Mode::Tracking,
+        "tracking before the garbage"
+    );
+    let mut check = Check {
+        codec: codec(),
+        limit: setpoint_limit(l.core().supervisor()),
+        ticks: warm.ticks,
+    };
     let mut wait = 0u8;
     for rec in data.chunks_exact(12).take(400) {
         let id = if rec[0] & 1 == 1 {
@@ -88,7 +157,11 @@ fuzz_target!(|data: &[u8]| {
     for _ in 0..100 {
         l.step(&mut check);
     }
-    // One tick per 100 ms of the loop, whatever arrived.
-    let expected = l.now().as_millis() / 100;
-    assert!(u128::from(l.core().stats().ticks) + 1 >= expected, "ticks stopped");
+    // One tick per 100 ms of the loop (10 ms steps, a tick at every 10th from 0), whatever
+    // arrived; and the core never failed to encode.
+    let stats = l.core().stats();
+    let steps = l.now().as_millis() / 10;
+    assert_eq!(u128::from(stats.ticks), steps.div_ceil(10), "ticks");
+    assert_eq!(stats.ticks, check.ticks);
+    assert_eq!(stats.encode_failures, 0, "encode failures");
 });

@@ -8,14 +8,16 @@
 
 use benthic::calibrate::{InputKind, parse_log};
 use benthic::correction::Calibration;
-use benthic::inputs::SensorInput;
-use benthic::io::dbc::Codec;
-use benthic::io::frame::{Decoded, RawFrame};
+use benthic::inputs::{SensorInput, Track};
+use benthic::io::dbc::{Codec, MessageKind};
+use benthic::io::frame::{
+    Decoded, FaultBits, ModeRequest, RawFrame, SupervisorStatus, SurfaceCommand,
+};
 use benthic::route::terrain::Terrain;
-use benthic::runtime::core::RuntimeCore;
+use benthic::runtime::core::{RuntimeCore, Tick};
 use benthic::runtime::mission::{Mission, StartMode};
 use benthic::runtime::vehicle::{VehicleConfig, VehicleSim};
-use benthic::safety::SafetyConfig;
+use benthic::safety::{Mode, SafetyConfig, StopReason};
 use benthic::scenario::Scenario;
 use benthic::supervisor::ControllerChoice;
 use proptest::prelude::*;
@@ -139,6 +141,11 @@ impl Rig {
 
     /// 10 ms of the closed loop; `extra` frames reach the core after the vehicle's.
     fn step(&mut self, extra: &[RawFrame]) -> Option<RawFrame> {
+        self.step_tick(extra).map(|t| t.setpoint)
+    }
+
+    /// [`Self::step`], with all the tick produced.
+    fn step_tick(&mut self, extra: &[RawFrame]) -> Option<Tick> {
         let mut out = Vec::new();
         self.sim.advance(self.now, &mut out);
         for f in out.iter().chain(extra) {
@@ -156,7 +163,7 @@ impl Rig {
                 self.core.on_frame(f, self.now);
             }
             self.next_tick += self.period;
-            sent = Some(t.setpoint);
+            sent = Some(t);
         }
         self.now += Duration::from_millis(10);
         sent
@@ -175,10 +182,125 @@ fn setpoint_of(f: &RawFrame) -> (f64, f64) {
     }
 }
 
+fn status_of(f: &RawFrame) -> SupervisorStatus {
+    match CODEC.with(|c| c.decode(f, Duration::ZERO)) {
+        Ok(Decoded::Status(s)) => s,
+        other => panic!("the core sent {other:?} as its status"),
+    }
+}
+
+/// The largest motor setpoint the supervisor can command: the MPC's nominal limit `u_max`
+/// (stops only ever step toward zero from a command within it) through the correction f⁻¹,
+/// either track and direction, plus half the DBC's 0.001 rad/s step: 4.578 rad/s for Case 1
+/// with the paper's calibration, against the frame's ±30.
+fn setpoint_limit(core: &RuntimeCore) -> f64 {
+    let sup = core.supervisor();
+    let u = sup.config().limits.u_max_rad_s;
+    let mut lim: f64 = 0.0;
+    for t in [Track::Left, Track::Right] {
+        for w in [u, -u] {
+            lim = lim.max(sup.correct(t, w).0.abs());
+        }
+    }
+    lim + 0.5e-3
+}
+
+/// The stops garbage on the bus may legitimately cause: frames the codec accepts carry values a
+/// real node could send (encoder speeds the drive does not follow, a command with a valid CRC
+/// and counter). Anything else (a timeout, a solver failure, an invalid estimate) is a bug.
+const GARBAGE_CAN_CAUSE: [StopReason; 4] = [
+    StopReason::DriveUnresponsive,
+    StopReason::EStop,
+    StopReason::Hold,
+    StopReason::OperatorStop,
+];
+
+/// What every tick under garbage must satisfy: a setpoint within the controller's limit after
+/// correction (not just the frame's ±30, which the core clamps to anyway), a status frame, no
+/// Internal bit the core added (non-finite setpoint, encode failure), and a stop only for a
+/// reason the garbage can cause.
+fn check_tick(core: &RuntimeCore, t: &Tick, limit: f64) -> Result<(), TestCaseError> {
+    let (l, r) = setpoint_of(&t.setpoint);
+    prop_assert!(
+        l.abs() <= limit && r.abs() <= limit,
+        "setpoint ({l}, {r}) beyond the limit {limit} (cycle {}, {:?})",
+        t.out.cycle,
+        t.out.mode
+    );
+    let status = status_of(t.status.as_ref().expect("every tick sends a status"));
+    // Internal is also how DriveUnresponsive is reported (no spare bit); the core adds it only
+    // for a non-finite setpoint or an encode failure.
+    let internal = status.faults.contains(FaultBits::INTERNAL);
+    prop_assert_eq!(
+        internal,
+        t.out.faults.contains(FaultBits::INTERNAL),
+        "the core flagged Internal: {:?}",
+        t.out.setpoints
+    );
+    prop_assert!(
+        !internal || t.out.stop_reason == Some(StopReason::DriveUnresponsive),
+        "Internal with stop reason {:?}",
+        t.out.stop_reason
+    );
+    prop_assert_eq!(core.stats().encode_failures, 0);
+    if let Some(why) = t.out.stop_reason {
+        prop_assert!(
+            GARBAGE_CAN_CAUSE.contains(&why),
+            "garbage stopped the vehicle with {why:?}"
+        );
+        // An operator's stop needs a command that passed the CRC (1 in 256 random payloads).
+        prop_assert!(
+            why == StopReason::DriveUnresponsive || core.stats().commands > 0,
+            "{why:?} without a command"
+        );
+    } else {
+        prop_assert_eq!(t.out.mode, Mode::Tracking);
+    }
+    Ok(())
+}
+
+/// A contract frame the codec must refuse: a sensor or command frame with a DLC other than
+/// its message's, or an e-stop command with the right DLC and a wrong CRC.
+fn refused_frame() -> impl Strategy<Value = RawFrame> {
+    (
+        prop::sample::select(vec![0x010u16, 0x100, 0x101, 0x110, 0x111, 0x120]),
+        prop::array::uniform8(any::<u8>()),
+        0u8..=8,
+        any::<bool>(),
+        (0u8..16, 1u8..=255),
+    )
+        .prop_map(|(id, data, len, bad_crc, (counter, flip))| {
+            CODEC.with(|c| {
+                if id == 0x010 && bad_crc {
+                    let cmd = SurfaceCommand {
+                        mode_request: ModeRequest::None,
+                        estop: true,
+                        clear_estop: false,
+                        counter,
+                    };
+                    let mut f = c.encode_command(&cmd).expect("encodes");
+                    let at = c
+                        .message(MessageKind::SurfaceCommand)
+                        .crc_byte
+                        .expect("protected");
+                    f.data[at] ^= flip;
+                    return f;
+                }
+                let dlc = c.message(c.kind_of(id).expect("a contract id")).dlc;
+                let len = if len == dlc { (len + 1) % 9 } else { len };
+                let mut f = RawFrame::new(id, &data[..usize::from(len)]).expect("valid");
+                f.data = data;
+                f
+            })
+        })
+}
+
 proptest! {
     #![proptest_config(cases(64))]
     /// Garbage on the bus (any id, payload and DLC, stale or corrupt) between good frames: the
-    /// loop keeps ticking with valid, bounded setpoint frames.
+    /// loop ticks on time with setpoints within the controller's limit after correction, no
+    /// encode failure, no Internal bit from the core, and stops only for what the garbage can
+    /// legitimately cause.
     #[test]
     fn fuzz_supervisor_input_path_keeps_setpoints_valid_and_bounded(
         bursts in prop::collection::vec(prop::collection::vec(raw_frame(), 0..12), 60..120),
@@ -187,14 +309,49 @@ proptest! {
         for _ in 0..100 {
             rig.step(&[]);
         }
+        prop_assert_eq!(rig.core.mode(), Mode::Tracking);
+        let limit = setpoint_limit(&rig.core);
+        let ticks_before = rig.core.stats().ticks;
+        let mut ticked = 0;
         for burst in &bursts {
-            if let Some(f) = rig.step(burst) {
-                let (l, r) = setpoint_of(&f);
-                prop_assert!(l.is_finite() && r.is_finite());
-                prop_assert!(l.abs() <= 30.0 && r.abs() <= 30.0, "{l} {r}");
+            if let Some(t) = rig.step_tick(burst) {
+                ticked += 1;
+                check_tick(&rig.core, &t, limit)?;
             }
         }
-        prop_assert!(rig.core.stats().ticks > 0);
+        // One tick per period of the loop, whatever arrived.
+        prop_assert_eq!(rig.core.stats().ticks - ticks_before, ticked);
+        prop_assert_eq!(ticked, (bursts.len() as u64).div_ceil(10));
+    }
+
+    /// Contract frames the codec refuses (wrong DLC, a corrupt-CRC e-stop) never change what
+    /// the supervisor does: it stays in Tracking and sends bit-identical setpoints to a run
+    /// without them; each one is counted as rejected.
+    #[test]
+    fn fuzz_refused_contract_frames_keep_tracking_with_identical_setpoints(
+        bursts in prop::collection::vec(prop::collection::vec(refused_frame(), 0..6), 40),
+    ) {
+        let (mut clean, mut noisy) = (Rig::new(), Rig::new());
+        for _ in 0..100 {
+            clean.step(&[]);
+            noisy.step(&[]);
+        }
+        let rejected = noisy.core.stats().rejected;
+        for burst in &bursts {
+            for _ in 0..5 {
+                let a = clean.step_tick(&[]);
+                let b = noisy.step_tick(burst);
+                prop_assert_eq!(a.is_some(), b.is_some());
+                if let (Some(a), Some(b)) = (a, b) {
+                    prop_assert_eq!(a.setpoint, b.setpoint);
+                    prop_assert_eq!(b.out.mode, Mode::Tracking);
+                    prop_assert_eq!(b.out.stop_reason, None);
+                }
+            }
+        }
+        let sent: usize = bursts.iter().map(Vec::len).sum();
+        prop_assert_eq!(noisy.core.stats().rejected - rejected, 5 * sent as u64);
+        prop_assert_eq!(noisy.core.stats().encode_failures, 0);
     }
 
     /// Frames with ids outside the contract never change what the supervisor does: the same
