@@ -32,10 +32,12 @@ fn case1_with_correction_stays_inside_the_corridor_and_without_is_worse() {
             without.tracking.rms_m,
             without.tracking.max_m
         );
+        // Seed 0 measured: rms 0.231–0.234 m, max 0.356–0.458 m.
         assert!(
-            with.tracking.max_m <= 0.6,
-            "{}: max {}",
+            with.tracking.max_m <= RUN_MAX_M && with.tracking.rms_m <= RUN_RMS_M,
+            "{}: rms {} max {}",
             c.as_str(),
+            with.tracking.rms_m,
             with.tracking.max_m
         );
         // Feedback at 1 Hz hides most of the 8-10 % speed error in the lateral direction; it
@@ -56,6 +58,43 @@ fn case1_with_correction_stays_inside_the_corridor_and_without_is_worse() {
         );
         assert_eq!(with.counters.solver_fallbacks, 0);
         assert_eq!(with.cycles, 100);
+    }
+}
+
+/// Per seed and over seeds, the bounds of the closed loops: measured with correction on
+/// (`benthic sim --controller paper --correction-only --seed S --json`, seeds 0–19) RMS
+/// 0.126–0.250 m and max 0.272–0.462 m per run, mean RMS over seeds 0–9 0.198 (MPC), 0.202
+/// (MPC+KF), 0.200 m (MPC+AKF). The bounds leave ~10 % over the worst of those: a real
+/// regression (e.g. a 5 % error in the correction, 0.221–0.232 m mean RMS uncorrected) fails
+/// the mean, not only a collapse.
+const SEEDS: u64 = 10;
+const RUN_MAX_M: f64 = 0.50;
+const RUN_RMS_M: f64 = 0.28;
+const MEAN_RMS_M: f64 = 0.22;
+
+#[test]
+fn case1_paper_controllers_over_ten_seeds_stay_in_the_measured_band() {
+    for c in ControllerChoice::PAPER {
+        let mut mean = 0.0;
+        for seed in 0..SEEDS {
+            let mut s = Scenario::builtin("case1").unwrap();
+            s.seed = seed;
+            let r = run(&s, c, true);
+            let (rms, max) = (r.tracking.rms_m, r.tracking.max_m);
+            assert!(
+                rms <= RUN_RMS_M && max <= RUN_MAX_M,
+                "{} seed {seed}: rms {rms:.3} max {max:.3}",
+                c.as_str()
+            );
+            assert_eq!(r.counters.solver_fallbacks, 0, "{} seed {seed}", c.as_str());
+            mean += rms / SEEDS as f64;
+        }
+        eprintln!(
+            "{}: mean RMS over seeds 0-{}: {mean:.4}",
+            c.as_str(),
+            SEEDS - 1
+        );
+        assert!(mean <= MEAN_RMS_M, "{}: mean RMS {mean:.4}", c.as_str());
     }
 }
 
@@ -123,10 +162,23 @@ fn truth_model_effects_off_gives_near_perfect_tracking() {
     );
 }
 
+/// Measured (`benthic sim --scenario two-turn --controller mpc-kf --correction-only --seed S`,
+/// seeds 0–9): RMS 0.164–0.259 m (mean 0.208), max 0.328–0.468 m.
 #[test]
 fn two_turn_pattern_is_tracked() {
-    let s = Scenario::builtin("two-turn").unwrap();
-    let r = run(&s, ControllerChoice::MpcKf, true);
-    assert!(r.tracking.max_m <= 0.6, "max {}", r.tracking.max_m);
-    assert_eq!(r.records.len(), s.cycles + 1);
+    let mut mean = 0.0;
+    for seed in 0..SEEDS {
+        let mut s = Scenario::builtin("two-turn").unwrap();
+        s.seed = seed;
+        let r = run(&s, ControllerChoice::MpcKf, true);
+        let (rms, max) = (r.tracking.rms_m, r.tracking.max_m);
+        assert!(
+            rms <= RUN_RMS_M && max <= RUN_MAX_M,
+            "seed {seed}: rms {rms:.3} max {max:.3}"
+        );
+        assert_eq!(r.records.len(), s.cycles + 1);
+        mean += rms / SEEDS as f64;
+    }
+    eprintln!("two-turn mpc-kf: mean RMS over seeds 0-9: {mean:.4}");
+    assert!(mean <= 0.23, "mean RMS {mean:.4}");
 }

@@ -85,8 +85,15 @@ fn offset_free_mpc_beats_the_paper_controllers_and_nmpc_on_case1() {
             ControllerChoice::Nmpc,
         ] {
             let r = run(&si, c);
+            // Measured max over seeds 0-4: 0.22-0.38 (mpc-akf-d), 0.34-0.38 (mpc-akf),
+            // 0.35-0.56 m (nmpc).
             assert!(
-                r.tracking.max_m <= 0.6,
+                r.tracking.max_m
+                    <= if c == ControllerChoice::Nmpc {
+                        0.60
+                    } else {
+                        0.45
+                    },
                 "{} seed {seed}: max {}",
                 c.as_str(),
                 r.tracking.max_m
@@ -95,6 +102,17 @@ fn offset_free_mpc_beats_the_paper_controllers_and_nmpc_on_case1() {
         }
     }
     eprintln!("mean RMS over seeds 0-4: {rms:?}");
+    // README's figures (Case 1, seeds 0-4): 0.136 m (mpc-akf-d), 0.190 m (MPC+AKF), 0.192 m
+    // (NMPC); measured 0.1362, 0.1904, 0.1924. Pinned to ±0.01 m (±7 % of mpc-akf-d): the runs
+    // are seeded, so only a change of the code (or of the platform's floating point) moves
+    // them, and a move of that size is a change the README must follow.
+    for (c, published) in [("mpc-akf-d", 0.136), ("mpc-akf", 0.190), ("nmpc", 0.192)] {
+        assert!(
+            (rms[c] - published).abs() <= 0.01,
+            "{c}: mean RMS {:.4} vs the published {published}",
+            rms[c]
+        );
+    }
     let d = rms["mpc-akf-d"];
     assert!(d <= rms["nmpc"], "mpc-akf-d {d} vs nmpc {}", rms["nmpc"]);
     assert!(
