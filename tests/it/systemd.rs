@@ -86,7 +86,36 @@ fn security_exposure_is_low() {
         .and_then(|s| s.parse().ok())
         .unwrap_or_else(|| panic!("cannot read {line:?}"));
     eprintln!("systemd-analyze security --offline=yes: {}", line.trim());
-    assert!(score <= 1.5, "exposure {score} (README quotes 1.1)");
+    // docs/deployment.md: 1.1 with systemd 252. The score has one decimal; dropping any one of
+    // ProtectHome, PrivateDevices, ProtectKernelTunables, IPAddressDeny, ProtectProc or
+    // SystemCallArchitectures makes it 1.2, RestrictNamespaces 1.8.
+    assert!(
+        score <= 1.1,
+        "exposure {score} (docs/deployment.md quotes 1.1)"
+    );
+    // What is left open is exactly what docs/deployment.md lists as open on purpose (a setting
+    // whose removal keeps the rounded score, e.g. ProtectClock, shows up here).
+    let mut open: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.trim_start().strip_prefix('✗'))
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    open.sort_unstable();
+    let mut expected = [
+        "RootDirectory=/RootImage=",
+        "RestrictAddressFamilies=~AF_NETLINK",
+        "RestrictAddressFamilies=~AF_UNIX",
+        "RestrictAddressFamilies=~…",
+        "PrivateNetwork=",
+        "PrivateUsers=",
+        "DeviceAllow=",
+        "UMask=",
+    ];
+    expected.sort_unstable();
+    assert_eq!(
+        open, expected,
+        "the settings left open differ from docs/deployment.md:\n{text}"
+    );
 }
 
 #[test]
