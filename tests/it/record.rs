@@ -91,7 +91,53 @@ fn sim_record_then_replay_check_is_bit_exact() {
     assert_eq!(c["setpoints_identical"], sim["ticks"]);
     assert_eq!(c["statuses_identical"], sim["ticks"]);
     assert_eq!(v["final_mode"], "done");
+    // Wall time, so only a bound no loaded host can miss (it catches a replay paced to the log's
+    // clock); the ≥ 1000× claim is asserted in CPU time below.
     assert!(v["speed_x"].as_f64().expect("speed") > 100.0, "{v}");
+}
+
+/// CPU time of the calling thread (`/proc/thread-self/schedstat`, ns): a speed measured in it
+/// does not depend on how many other jobs share the host's cores.
+struct ThreadCpuClock;
+
+impl benthic::io::clock::Clock for ThreadCpuClock {
+    fn now(&self) -> Duration {
+        let s = std::fs::read_to_string("/proc/thread-self/schedstat")
+            .expect("/proc/thread-self/schedstat (Linux with CONFIG_SCHED_INFO)");
+        let ns = s.split_whitespace().next().and_then(|x| x.parse().ok());
+        Duration::from_nanos(ns.unwrap_or_else(|| panic!("schedstat {s:?}")))
+    }
+}
+
+/// The replay's ≥ 1000× real time (docs/recording.md), in CPU time of the replaying thread, so
+/// that a busy CI machine cannot fail it: Case 1 (110 ticks, 109 s of log) read back and
+/// replayed with the bit-exact check, best of three. Measured 11 600–14 700× (2-core CI machine,
+/// load average 2.6; the wall-clock
+/// figures, ~2 350× for a 1-hour log, come from `cargo bench --bench replay`).
+#[test]
+fn replay_check_runs_at_least_1000x_real_time_in_cpu_time() {
+    let dir = tempfile::tempdir().expect("dir");
+    let (p, _) = record_case1(dir.path(), "a.mcap", 42, &[]);
+    let log = mcap_log::read(&[p]).expect("read");
+    let recipe = log.recipe.clone().expect("recipe");
+    let opts = CheckOptions {
+        check: true,
+        tolerance_rad_s: 0.0,
+    };
+    let mut best: f64 = 0.0;
+    for _ in 0..3 {
+        let s = replay(&log, &recipe, opts, &ThreadCpuClock, &mut |_| {}).expect("replay");
+        assert!(s.check.expect("checked").passed);
+        assert!(s.duration_s > 100.0, "{} s of log", s.duration_s);
+        eprintln!(
+            "replay of {:.1} s of log: {:.2} ms of CPU = {:.0}x",
+            s.duration_s,
+            s.wall_s * 1e3,
+            s.speed_x
+        );
+        best = best.max(s.speed_x);
+    }
+    assert!(best >= 1000.0, "replay at {best:.0}x real time in CPU time");
 }
 
 #[test]

@@ -88,6 +88,22 @@ fn python_mcap_reader_sees_the_channels_schemas_and_counts() {
     assert_eq!(v["last_ns"].as_u64(), Some((ticks - 1) * 1_000_000_000));
 }
 
+/// (message_start_time, message_end_time) of every complete chunk record, in file order.
+fn chunk_spans(buf: &[u8]) -> Vec<(u64, u64)> {
+    let reader =
+        mcap::read::LinearReader::new_with_options(buf, mcap::read::Options::IgnoreEndMagic.into())
+            .expect("mcap magic");
+    reader
+        .map_while(Result::ok)
+        .filter_map(|r| match r {
+            mcap::records::Record::Chunk { header, .. } => {
+                Some((header.message_start_time, header.message_end_time))
+            }
+            _ => None,
+        })
+        .collect()
+}
+
 fn unix_ns() -> u64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -129,6 +145,32 @@ fn sigkill_loses_at_most_about_a_second_and_the_file_recovers() {
         loss.last_message_s, loss.truncated_bytes
     );
     assert!(loss.last_message_s > 10.0, "{loss:?}");
+    // The bound that holds whatever the host's scheduling: the file has every message up to
+    // the end of its last complete chunk, and a chunk never holds more than 1 s of log, so an
+    // open chunk (the loss) is at most 1 s of log plus one message interval.
+    let chunks = chunk_spans(&buf);
+    assert!(chunks.len() >= 10, "{} chunks", chunks.len());
+    assert!(
+        chunks[0].0 <= 20_000_000,
+        "the first chunk starts at {} ns",
+        chunks[0].0
+    );
+    for (i, w) in chunks.windows(2).enumerate() {
+        let ((s0, e0), (s1, e1)) = (w[0], w[1]);
+        assert!(e0 - s0 <= 1_000_000_000, "chunk {i}: {s0}..{e0} ns");
+        assert!(e1 - s1 <= 1_000_000_000, "chunk {}: {s1}..{e1} ns", i + 1);
+        // 10 ms steps of the in-process loop: the next chunk starts within one of them.
+        assert!(s1 >= e0 && s1 - e0 <= 10_000_000, "gap {e0}..{s1} ns");
+    }
+    let last_end = chunks.last().expect("chunks").1;
+    assert!(
+        (last_end as f64 * 1e-9 - loss.last_message_s).abs() < 1e-6,
+        "the last message read ({:.3} s) ends the last complete chunk ({last_end} ns)",
+        loss.last_message_s
+    );
+    // The estimate from the wall clock adds the writer's lag behind the wall clock at the kill
+    // (×10 here: 50 ms of lag is 0.5 s of log), so it is bounded loosely, as a sanity check of
+    // the chunk bound above; measured 0.88-1.0 s (docs/recording.md).
     assert!(missing_s < 1.5, "at most ~1 s lost: {missing_s:.3} s");
     assert!(missing_s > -0.5, "clock sanity: {missing_s:.3}");
 
