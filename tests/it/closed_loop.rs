@@ -64,9 +64,10 @@ fn case1_with_correction_stays_inside_the_corridor_and_without_is_worse() {
 /// Per seed and over seeds, the bounds of the closed loops: measured with correction on
 /// (`benthic sim --controller paper --correction-only --seed S --json`, seeds 0–19) RMS
 /// 0.126–0.250 m and max 0.272–0.462 m per run, mean RMS over seeds 0–9 0.198 (MPC), 0.202
-/// (MPC+KF), 0.200 m (MPC+AKF). The bounds leave ~10 % over the worst of those: a real
-/// regression (e.g. a 5 % error in the correction, 0.221–0.232 m mean RMS uncorrected) fails
-/// the mean, not only a collapse.
+/// (MPC+KF), 0.200 m (MPC+AKF). The bounds leave 8–12 % over the worst of those, so a real
+/// regression fails them, not only a collapse: a 0.03 rad heading bias in the filtered pose
+/// (mean RMS 0.229 m, max 0.529 m — inside the old 0.6 m) fails, as does a 5 % error in the
+/// correction (mean 0.2225 m). Uncorrected runs measure 0.221–0.232 m mean RMS.
 const SEEDS: u64 = 10;
 const RUN_MAX_M: f64 = 0.50;
 const RUN_RMS_M: f64 = 0.28;
