@@ -13,8 +13,8 @@ fn unit_text() -> String {
     .expect("unit file")
 }
 
-/// `systemd-analyze`, or None when it is missing and the run is a plain `cargo test` (under
-/// scripts/test-all.sh, which exports BENTHIC_PYTHON, a missing tool fails the test).
+/// `systemd-analyze`; missing, the test FAILS unless `BENTHIC_SKIP_SYSTEMD=1` asks for the
+/// skip (scripts/test-all.sh installs the `systemd` package when it is missing).
 fn analyze() -> Option<Command> {
     let found = Command::new("systemd-analyze")
         .arg("--version")
@@ -23,10 +23,17 @@ fn analyze() -> Option<Command> {
     if found {
         return Some(Command::new("systemd-analyze"));
     }
-    if std::env::var_os("BENTHIC_PYTHON").is_some() {
-        panic!("systemd-analyze is missing: install `systemd` (.ci/run does)");
+    if std::env::var("BENTHIC_SKIP_SYSTEMD").as_deref() != Ok("1") {
+        panic!(
+            "systemd-analyze is missing: install the `systemd` package (scripts/test-all.sh \
+             does), or set BENTHIC_SKIP_SYSTEMD=1 to skip these checks on purpose"
+        );
     }
-    eprintln!("SKIPPED: systemd-analyze not installed (scripts/test-all.sh makes this a failure)");
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "\n*** systemd checks SKIPPED on purpose (BENTHIC_SKIP_SYSTEMD=1) ***\n"
+    );
     None
 }
 

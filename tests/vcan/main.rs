@@ -16,6 +16,8 @@ mod codec;
 mod faults;
 mod harness;
 mod inject;
+#[path = "../common/python.rs"]
+mod python_env;
 mod replay;
 mod service;
 mod soak;

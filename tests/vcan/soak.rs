@@ -11,28 +11,10 @@ use std::time::{Duration, Instant};
 const K: f64 = 16.0;
 const TICKS: u64 = 3589;
 
-/// The python with the PyPI `mcap` reader (scripts/test-all.sh makes one). Unset, the soak
-/// FAILS, unless the python checks are skipped on purpose with `BENTHIC_SKIP_PYTHON=1`.
-fn python() -> Option<String> {
-    match std::env::var("BENTHIC_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ if std::env::var("BENTHIC_SKIP_PYTHON").as_deref() == Ok("1") => {
-            eprintln!(
-                "\n*** soak MCAP python-reader check SKIPPED on purpose: BENTHIC_SKIP_PYTHON=1 ***\n"
-            );
-            None
-        }
-        _ => panic!(
-            "the soak's MCAP check needs BENTHIC_PYTHON, a python with the PyPI mcap reader \
-             (scripts/test-all.sh makes one); BENTHIC_SKIP_PYTHON=1 skips it on purpose"
-        ),
-    }
-}
-
 #[test]
 fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
     // Decided first: a missing reader fails now, not after the hour of mission.
-    let py = python();
+    let py = crate::python_env::python("soak MCAP python-reader check");
     // A stall of 300 ms wall (4.8 s of mission) is what its 10 s timeouts can take on top of
     // an interface bounce.
     timed("soak", Duration::from_millis(300), || soak(py.as_deref()));
