@@ -165,19 +165,41 @@ fn dense_closed_loop_matches_clarabel_and_the_exact_solution() {
     }
 }
 
-/// Every warm-start mode gives the same closed loop (to the solver tolerance); the
-/// iteration counts are printed for DESIGN notes.
+/// Every warm-start mode gives the same closed loop (to the solver tolerance), and the mean
+/// dense iterations per step are the published ones (docs/performance.md, `IpmSettings::
+/// warm_floor`): the loop is deterministic, so each mean is pinned to ±0.3 iteration of its
+/// measurement — cold 10.09 / 14.21, primal-only 10.14 / 10.11, primal–dual 6.47 / 6.13 at
+/// (10,5) / (20,10) — and primal–dual must take at most 0.7× the cold iterations (measured
+/// 0.64× / 0.43×). A warm start that silently falls back to cold, or loses its duals, fails.
 #[test]
 fn warm_start_modes_agree() {
-    for (np, nc, dt) in [(10, 5, 1.0), (20, 10, 0.1)] {
+    const PINNED: [((usize, usize, f64), [f64; 3]); 2] = [
+        ((10, 5, 1.0), [10.09, 10.14, 6.47]),
+        ((20, 10, 0.1), [14.21, 10.11, 6.13]),
+    ];
+    for ((np, nc, dt), expected) in PINNED {
         let mut its = Vec::new();
         for warm in [WarmStart::Cold, WarmStart::Primal, WarmStart::PrimalDual] {
             let (it, c, st) = closed_loop(np, nc, dt, warm);
             assert_eq!(st.dense_fallbacks, 0, "{warm:?}");
             assert!(c.vs_exact <= 1e-8, "{warm:?} {c:?}");
-            its.push((warm, it));
+            its.push(it);
         }
-        eprintln!("({np},{nc}) T={dt}: dense iterations per step {its:?}");
+        eprintln!(
+            "({np},{nc}) T={dt}: dense iterations per step [cold, primal, primal-dual] {its:.2?}"
+        );
+        for (got, want) in its.iter().zip(expected) {
+            assert!(
+                (got - want).abs() <= 0.3,
+                "({np},{nc}): iterations per step {its:.2?}, expected {expected:?} ± 0.3"
+            );
+        }
+        assert!(
+            its[2] <= 0.7 * its[0],
+            "({np},{nc}): primal–dual warm start {:.2} vs cold {:.2}",
+            its[2],
+            its[0]
+        );
     }
 }
 
@@ -222,9 +244,11 @@ fn every_scenario_cross_checks_against_clarabel() {
         }
     }
     eprintln!("all scenarios: {worst:?}");
-    assert!(worst.vs_clarabel <= 1e-6, "{worst:?}");
+    // docs/performance.md publishes the measured 2916 QPs, 2.7e-8, 2.3e-9 and 5e-15
+    assert_eq!(worst.qps, 2916, "{worst:?}");
+    assert!(worst.vs_clarabel <= 1e-7, "{worst:?}");
     assert!(worst.vs_exact <= 1e-8, "{worst:?}");
-    assert!(worst.violation <= 1e-8, "{worst:?}");
+    assert!(worst.violation <= 1e-12, "{worst:?}");
 }
 
 fn random_step(k: usize, dx: f64, dy: f64, dphi: f64, dul: f64, dur: f64, points: usize) {

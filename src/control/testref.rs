@@ -7,7 +7,7 @@ use super::LtvMpc;
 
 /// Exact solution of the last QP: Clarabel's active set (z_i > s_i) polished by a dense
 /// KKT solve. Certified by feasibility plus Clarabel's multipliers (≥ 0, on active rows
-/// only): the stationarity residual r bounds the error by ‖r‖/λ_min(P), asserted < 1e-8.
+/// only): the stationarity residual r bounds the error by 2‖r‖/λ_min(P), asserted < 1e-8.
 /// (Multipliers are not unique when rate and absolute rows are active together.)
 pub(crate) fn exact_solution(m: &LtvMpc) -> Vec<f64> {
     let (p, q, a, b, n_eq) = m.dense_qp();
@@ -26,6 +26,26 @@ pub(crate) fn exact_from(
     z: &[f64],
     s: &[f64],
 ) -> Vec<f64> {
+    certified_from(p, q, a, b, n_eq, z, s).0
+}
+
+/// [`exact_from`] with its certificate: (x, d) with ‖x − z*‖₂ ≤ d for the optimum z* of the
+/// QP whose active rows are the ones x holds (b perturbed by the polishing solve's residual:
+/// asserted ≤ 1e-9 relative, measured ≤ 1.4e-11 on the MPC's QPs, 1e-15 on random ones).
+/// x is feasible (to 1e-9) and the multipliers λ ≥ 0 sit on rows x holds as equalities, so
+/// with r = Px + q + Aᵀλ and μ = λ_min(P), strong convexity of the Lagrangian gives
+/// d ≤ 2‖r‖/μ. The multipliers are the KKT system's when they are ≥ 0, else (a degenerate
+/// vertex: more active rows than variables, or rate and absolute rows together, non-unique
+/// multipliers) the non-negative least-squares ones. Panics when d ≥ 1e-8 (not certified).
+pub(crate) fn certified_from(
+    p: &DMatrix<f64>,
+    q: &[f64],
+    a: &DMatrix<f64>,
+    b: &[f64],
+    n_eq: usize,
+    z: &[f64],
+    s: &[f64],
+) -> (Vec<f64>, f64) {
     let n = p.nrows();
     let mut active: Vec<usize> = (0..a.nrows())
         .filter(|&i| i < n_eq || z[i] > s[i])
@@ -68,14 +88,22 @@ pub(crate) fn exact_from(
         .iter()
         .enumerate()
         .all(|(r, &i)| i < n_eq || sol[n + r] >= -1e-12);
-    let resid = if kkt_ok {
+    // the rows carrying multipliers are held to rounding (the perturbation of b)
+    let comp = |rows: &[usize], lam: &DVector<f64>| -> f64 {
+        rows.iter()
+            .zip(lam.iter())
+            .filter(|(i, l)| **i >= n_eq && **l > 0.0)
+            .map(|(&i, _)| (b[i] - ax[i]).abs() / (1.0 + b[i].abs()))
+            .fold(0.0, f64::max)
+    };
+    let (resid, c) = if kkt_ok {
         // the KKT multipliers are a certificate: stationarity holds by construction
         let lam = DVector::from_iterator(na, sol.rows(n, na).iter().copied());
         let mut r = -g.clone();
         for (t, &i) in active.iter().enumerate() {
             r += a.row(i).transpose() * lam[t];
         }
-        r.norm()
+        (r.norm(), comp(&active, &lam))
     } else {
         // degenerate (rate and absolute rows active together): non-unique multipliers,
         // find non-negative ones by NNLS on the null space of the equality rows
@@ -96,13 +124,14 @@ pub(crate) fn exact_from(
             (ai, g.clone())
         };
         let lam = nnls(&gm, &h);
-        (&gm * &lam - &h).norm()
+        ((&gm * &lam - &h).norm(), comp(&ineq, &lam))
     };
+    let bound = 2.0 * resid / lmin;
     assert!(
-        resid / lmin < 1e-8,
-        "reference not certified: |r| = {resid:e}, lambda_min = {lmin}"
+        bound < 1e-8 && c <= 1e-9,
+        "reference not certified: |r| = {resid:e}, active rows off by {c:e}, lambda_min = {lmin}"
     );
-    x.iter().copied().collect()
+    (x.iter().copied().collect(), bound)
 }
 
 /// Equality-constrained solve of the QP with the `active` rows as equalities: (full KKT
@@ -201,6 +230,17 @@ pub(crate) fn clarabel_tight(
     a: &DMatrix<f64>,
     b: &[f64],
 ) -> (clarabel::solver::SolverStatus, Vec<f64>) {
+    clarabel_with(p, q, a, b, true)
+}
+
+/// [`clarabel_tight`], or with `tight = false` Clarabel at its default tolerances (1e-8).
+pub(crate) fn clarabel_with(
+    p: &DMatrix<f64>,
+    q: &[f64],
+    a: &DMatrix<f64>,
+    b: &[f64],
+    tight: bool,
+) -> (clarabel::solver::SolverStatus, Vec<f64>) {
     use clarabel::algebra::CscMatrix;
     use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SupportedConeT};
     let pu = DMatrix::from_fn(
@@ -223,17 +263,26 @@ pub(crate) fn clarabel_tight(
         }
         CscMatrix::new(m, n, colptr, rowval, nz)
     };
-    let settings = DefaultSettings {
-        verbose: false,
-        max_iter: 200,
-        tol_gap_abs: 1e-12,
-        tol_gap_rel: 1e-14,
-        tol_feas: 1e-12,
-        tol_ktratio: 1e-10,
-        equilibrate_enable: true,
-        iterative_refinement_enable: true,
-        presolve_enable: false,
-        ..DefaultSettings::default()
+    let settings = if !tight {
+        DefaultSettings {
+            verbose: false,
+            max_iter: 200,
+            presolve_enable: false,
+            ..DefaultSettings::default()
+        }
+    } else {
+        DefaultSettings {
+            verbose: false,
+            max_iter: 200,
+            tol_gap_abs: 1e-12,
+            tol_gap_rel: 1e-14,
+            tol_feas: 1e-12,
+            tol_ktratio: 1e-10,
+            equilibrate_enable: true,
+            iterative_refinement_enable: true,
+            presolve_enable: false,
+            ..DefaultSettings::default()
+        }
     };
     let cones = [SupportedConeT::NonnegativeConeT(a.nrows())];
     let mut s = DefaultSolver::new(&to_csc(&pu), q, &to_csc(a), b, &cones, settings)

@@ -2,7 +2,7 @@
 //! feasible QPs against Clarabel and a certified active-set solution, the typed statuses.
 
 use super::*;
-use crate::control::testref::{clarabel_tight, exact_from};
+use crate::control::testref::{certified_from, clarabel_tight};
 use clarabel::solver::SolverStatus;
 use nalgebra::{DMatrix, DVector};
 use proptest::prelude::*;
@@ -108,63 +108,125 @@ fn kernels_match_nalgebra() {
     assert_eq!(cholesky_in_place(&mut bad), Err(1));
 }
 
-/// Solves with the dense IPM and checks status and feasibility to 1e-8; returns
-/// (iterations, error vs the certified active-set solution (skipped, 0, when degenerate),
-/// difference to tight Clarabel).
-fn check_random(n: usize, m: usize, seed: u64, degenerate: bool) -> (u32, f64, f64) {
-    let (p, q, a, b) = random_qp(n, m, seed, degenerate);
-    let qp = to_qp(&p, &q, &a, &b);
-    let mut ipm = DenseIpm::new(n, m, IpmSettings::default());
-    let info = ipm.solve(&qp, Start::Cold);
-    assert_eq!(
-        info.status,
-        IpmStatus::Optimal,
-        "n={n} m={m} seed={seed}: {info:?}"
-    );
-    let z = ipm.z().clone();
-    let az = &a * &z;
-    for i in 0..m {
-        assert!(az[i] <= b[i] + 1e-8, "row {i}: {} > {}", az[i], b[i]);
-    }
-    let err = if degenerate {
-        0.0
-    } else {
-        let exact = exact_from(
-            &p,
-            q.as_slice(),
-            &a,
-            b.as_slice(),
-            0,
-            ipm.lambda().as_slice(),
-            ipm.slack().as_slice(),
-        );
-        z.iter()
-            .zip(&exact)
-            .map(|(x, e)| (x - e).abs())
-            .fold(0.0, f64::max)
-    };
-    // Clarabel at 1e-12 occasionally stops with InsufficientProgress on degenerate random
-    // problems (and AlmostSolved can be off by 1e-2): compared only when Solved
-    let (st, xc) = clarabel_tight(&p, q.as_slice(), &a, b.as_slice());
-    let diff = if st == SolverStatus::Solved {
-        z.iter()
-            .zip(&xc)
-            .map(|(x, e)| (x - e).abs())
-            .fold(0.0, f64::max)
-    } else {
-        0.0
-    };
-    (info.iterations, err, diff)
+/// What [`check_random`] measured on one QP.
+#[derive(Debug, Clone, Copy)]
+struct Certified {
+    iterations: u32,
+    /// max |z − x| against the certified active-set solution x.
+    vs_exact: f64,
+    /// The certificate of x: ‖x − z*‖₂ ≤ this.
+    bound: f64,
+    /// The dense solution's own KKT conditions recomputed from (P, q, A, b): worst of the
+    /// relative stationarity ‖Pz + q + Aᵀλ‖∞ / (1 + ‖q‖∞), the violation max(Az − b)₊,
+    /// −min λ, and the complementarity max λ_i·|b_i − a_iᵀz|.
+    kkt: f64,
+    /// max |z − Clarabel's z| (tight Clarabel when it reports Solved, else default Clarabel).
+    vs_clarabel: f64,
+    /// Tight Clarabel (1e-12) did not report Solved (see [`clarabel_agrees`]).
+    tight_not_solved: bool,
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
-    #[test]
-    fn random_feasible_qps_are_solved_exactly(n in 1usize..30, extra in 0usize..60, seed in 0u64..1_000_000) {
-        let m = n + extra;
-        let (it, err, diff) = check_random(n, m, seed, false);
-        prop_assert!(err < 1e-7, "error vs exact {err:e} (n={n} m={m} seed={seed}, {it} it)");
-        prop_assert!(diff < 1e-6, "vs Clarabel {diff:e}");
+/// Clarabel's verdict on a QP the dense IPM reported Optimal, and its solution. Tight Clarabel
+/// (1e-12) must report Solved. The one explained exception is InsufficientProgress: 1e-12 is
+/// below what Clarabel's own iterates reach on some ill-conditioned random active sets
+/// (measured: 2 of the 1000 QPs of `thousand_random_qps_all_optimal`, one of them
+/// non-degenerate, each stopped 1e-2 off the certified solution); then Clarabel at its
+/// default tolerances (1e-8) must report Solved. Any other status (infeasible, AlmostSolved,
+/// MaxIterations, …) is a mismatch with the dense verdict and panics. Returns (tight was
+/// Solved, z).
+fn clarabel_agrees(
+    p: &DMatrix<f64>,
+    q: &[f64],
+    a: &DMatrix<f64>,
+    b: &[f64],
+    what: &str,
+) -> (bool, Vec<f64>) {
+    let (st, xc) = clarabel_tight(p, q, a, b);
+    if st == SolverStatus::Solved {
+        return (true, xc);
+    }
+    assert_eq!(
+        st,
+        SolverStatus::InsufficientProgress,
+        "{what}: dense IPM Optimal, tight Clarabel"
+    );
+    let (st, xc) = clarabel_default(p, q, a, b);
+    assert_eq!(
+        st,
+        SolverStatus::Solved,
+        "{what}: dense IPM Optimal, default Clarabel"
+    );
+    (false, xc)
+}
+
+/// Clarabel at its default tolerances (1e-8).
+fn clarabel_default(
+    p: &DMatrix<f64>,
+    q: &[f64],
+    a: &DMatrix<f64>,
+    b: &[f64],
+) -> (SolverStatus, Vec<f64>) {
+    crate::control::testref::clarabel_with(p, q, a, b, false)
+}
+
+fn max_abs_diff(x: &[f64], y: &[f64]) -> f64 {
+    x.iter()
+        .zip(y)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max)
+}
+
+/// The KKT conditions of (z, λ) for min ½zᵀPz + qᵀz s.t. Az ≤ b, recomputed from the data:
+/// see [`Certified::kkt`].
+fn kkt_residual(
+    p: &DMatrix<f64>,
+    q: &DVector<f64>,
+    a: &DMatrix<f64>,
+    b: &DVector<f64>,
+    z: &DVector<f64>,
+    lam: &DVector<f64>,
+) -> f64 {
+    let stat = (p * z + q + a.transpose() * lam).amax() / (1.0 + q.amax());
+    let az = a * z;
+    let viol = (&az - b).max().max(0.0);
+    let dual = (-lam.min()).max(0.0);
+    let comp = lam
+        .iter()
+        .zip(b.iter().zip(az.iter()))
+        .map(|(l, (b, az))| l.abs() * (b - az).abs())
+        .fold(0.0, f64::max);
+    stat.max(viol).max(dual).max(comp)
+}
+
+/// Solves with the dense IPM (must be Optimal), then certifies the answer three ways: its own
+/// KKT conditions recomputed from the data, the certified active-set solution (degenerate
+/// vertices included: non-negative multipliers by NNLS), and Clarabel's status and solution.
+fn check_random(n: usize, m: usize, seed: u64, degenerate: bool) -> Certified {
+    let (p, q, a, b) = random_qp(n, m, seed, degenerate);
+    let qp = to_qp(&p, &q, &a, &b);
+    let what = format!("n={n} m={m} seed={seed} degenerate={degenerate}");
+    let mut ipm = DenseIpm::new(n, m, IpmSettings::default());
+    let info = ipm.solve(&qp, Start::Cold);
+    assert_eq!(info.status, IpmStatus::Optimal, "{what}: {info:?}");
+    let z = ipm.z().clone();
+    let kkt = kkt_residual(&p, &q, &a, &b, &z, ipm.lambda());
+    let (exact, bound) = certified_from(
+        &p,
+        q.as_slice(),
+        &a,
+        b.as_slice(),
+        0,
+        ipm.lambda().as_slice(),
+        ipm.slack().as_slice(),
+    );
+    let (tight, xc) = clarabel_agrees(&p, q.as_slice(), &a, b.as_slice(), &what);
+    Certified {
+        iterations: info.iterations,
+        vs_exact: max_abs_diff(z.as_slice(), &exact),
+        bound,
+        kkt,
+        vs_clarabel: max_abs_diff(z.as_slice(), &xc),
+        tight_not_solved: !tight,
     }
 }
 
@@ -282,27 +344,94 @@ fn non_finite_warm_start_falls_back_to_cold() {
     assert_eq!(ipm.z(), &z_cold);
 }
 
+/// Bound on max |z − x| + the certificate of x, i.e. on the distance to the true optimum (up
+/// to rounding of the active rows): measured worst 3.05e-9 (non-degenerate) and 9.0e-10
+/// (degenerate) over `thousand_random_qps_all_optimal`. Without polishing (`max_polish = 0`)
+/// it is 2.9e-8 / 1.1e-8, which the former bound (5e-8, non-degenerate only) let pass.
+const EXACT_BOUND: f64 = 1e-8;
+/// Bound on the dense solution's own KKT residual ([`Certified::kkt`]): measured worst
+/// 8.5e-11 (the stopping tolerances are 1e-10); gap tolerances 1000× looser (1e-7 / 1e-9)
+/// give 2.6e-8 while z stays within 3.2e-9 of the optimum.
+const KKT_BOUND: f64 = 5e-10;
+/// Bound on max |z − tight Clarabel's z| when it reports Solved: measured 3.04e-9 (tight
+/// Clarabel itself is within 2.9e-10 of the certified solution, so this is the dense
+/// path's own error).
+const CLARABEL_BOUND: f64 = 1e-8;
+/// The same against default-tolerance Clarabel (the InsufficientProgress exception): its
+/// 1e-8 tolerances leave it up to 7.8e-5 off the certified solution on these QPs.
+const CLARABEL_DEFAULT_BOUND: f64 = 1e-4;
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 64,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(14),
+        ..ProptestConfig::default()
+    })]
+    #[test]
+    fn random_feasible_qps_are_solved_exactly(n in 1usize..30, extra in 0usize..60, seed in 0u64..1_000_000, degenerate in proptest::bool::ANY) {
+        let m = n + extra;
+        let c = check_random(n, m, seed, degenerate);
+        prop_assert!(c.vs_exact + c.bound < EXACT_BOUND, "{c:?} (n={n} m={m} seed={seed})");
+        prop_assert!(c.kkt < KKT_BOUND, "{c:?}");
+        let lim = if c.tight_not_solved { CLARABEL_DEFAULT_BOUND } else { CLARABEL_BOUND };
+        prop_assert!(c.vs_clarabel < lim, "{c:?}");
+    }
+}
+
 /// Robustness over many random problems, half of them degenerate (more rows active at z0
-/// than variables): every one Optimal and feasible, within 1e-6 of Clarabel, and the
-/// non-degenerate ones within 5e-8 of the certified solution (measured worst 1.1e-8, the
-/// conditioning of random active sets: tight Clarabel is as far from the reference).
+/// than variables): every one Optimal and certified by its own KKT conditions
+/// ([`KKT_BOUND`]), by the certified active-set solution ([`EXACT_BOUND`]) and by Clarabel's
+/// status and solution ([`CLARABEL_BOUND`]; tight Clarabel not Solved on 2 of the 1000,
+/// InsufficientProgress, allowed up to 5, and then default Clarabel within 2.1e-8). The
+/// published figure (docs/performance.md) is the measured 3.05e-9.
 #[test]
 fn thousand_random_qps_all_optimal() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let total = 1000;
-    let (mut worst_err, mut worst_diff, mut its, mut max_it) = (0.0f64, 0.0f64, 0u64, 0u32);
+    // [non-degenerate, degenerate]
+    let mut worst = [[0.0f64; 4]; 2];
+    let (mut its, mut max_it, mut not_solved, mut vs_default) = (0u64, 0u32, 0u32, 0.0f64);
     for t in 0..total {
         let n = rng.random_range(1..30);
         let m = n + rng.random_range(0..60);
-        let (it, err, diff) = check_random(n, m, 10_000 + t, t % 2 == 1);
-        its += u64::from(it);
-        max_it = max_it.max(it);
-        worst_err = worst_err.max(err);
-        worst_diff = worst_diff.max(diff);
+        let deg = t % 2 == 1;
+        let c = check_random(n, m, 10_000 + t, deg);
+        its += u64::from(c.iterations);
+        max_it = max_it.max(c.iterations);
+        let w = &mut worst[usize::from(deg)];
+        w[0] = w[0].max(c.vs_exact);
+        w[1] = w[1].max(c.bound);
+        w[2] = w[2].max(c.kkt);
+        if c.tight_not_solved {
+            not_solved += 1;
+            vs_default = vs_default.max(c.vs_clarabel);
+        } else {
+            w[3] = w[3].max(c.vs_clarabel);
+        }
     }
     eprintln!(
-        "{total} random QPs: {:.2} iterations mean, {max_it} max; worst error vs exact {worst_err:.2e}, vs Clarabel {worst_diff:.2e}",
-        its as f64 / total as f64
+        "{total} random QPs: {:.2} iterations mean, {max_it} max; [vs exact, certificate, KKT, vs tight Clarabel]: non-degenerate {:.2e}, degenerate {:.2e}; tight Clarabel not Solved {not_solved} (vs default Clarabel {vs_default:.2e})",
+        its as f64 / total as f64,
+        DVector::from_row_slice(&worst[0]).transpose(),
+        DVector::from_row_slice(&worst[1]).transpose()
     );
-    assert!(worst_err < 5e-8 && worst_diff < 1e-6);
+    for (w, class) in worst.iter().zip(["non-degenerate", "degenerate"]) {
+        assert!(
+            w[0] + w[1] < EXACT_BOUND,
+            "{class}: vs exact {:e} + certificate {:e}",
+            w[0],
+            w[1]
+        );
+        assert!(w[2] < KKT_BOUND, "{class}: KKT residual {:e}", w[2]);
+        assert!(
+            w[3] < CLARABEL_BOUND,
+            "{class}: vs tight Clarabel {:e}",
+            w[3]
+        );
+    }
+    assert!(
+        not_solved <= 5,
+        "tight Clarabel not Solved on {not_solved} QPs"
+    );
+    assert!(vs_default < 1e-7, "vs default Clarabel {vs_default:e}");
 }
