@@ -521,6 +521,9 @@ impl PoseFilter {
 }
 
 #[cfg(test)]
+#[path = "pose/consistency_tests.rs"]
+mod consistency_tests;
+#[cfg(test)]
 #[path = "pose/disturbance_tests.rs"]
 mod disturbance_tests;
 #[path = "pose/measure.rs"]
