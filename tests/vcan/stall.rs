@@ -220,7 +220,7 @@ pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
 }
 
 #[test]
-fn stall_watcher_sees_a_frozen_process_and_not_a_busy_one() {
+fn stall_watcher_sees_a_frozen_process() {
     // Freezing this whole process (SIGSTOP from outside, then SIGCONT) stops the watcher as a
     // frozen guest does.
     let w = Window::start();
