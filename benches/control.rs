@@ -1,5 +1,5 @@
 //! Criterion benches of one LTV-MPC step (linearise + assemble + QP solve) in closed
-//! loop on DESIGN §5 Case 1 (34 m lane, 180° turn of radius 10 m, lane back, 1 m/s), per
+//! loop on the paper's Case 1 (scenarios/case1.toml: 34 m lane, 180° turn of radius 10 m, lane back, 1 m/s), per
 //! horizon, QP form and solver (Clarabel; the dense fast path with its warm starts; the dense
 //! path predicting with a disturbance estimate, as `mpc-akf-d` does).
 //! T = 1 s at (10,5), T = 0.1 s at (20,10), (40,20) and (80,40). Limits as the Python

@@ -1,4 +1,4 @@
-//! Criterion benches of one step of every controller in closed loop on DESIGN §5 Case 1,
+//! Criterion benches of one step of every controller in closed loop on the paper's Case 1 (scenarios/case1.toml),
 //! per horizon: the LTV-MPC on Clarabel (Auto form) and on the dense fast path, MPC+KF and
 //! MPC+AKF (a pose-filter cycle — odometry prediction, INS heading and position update
 //! with seeded noise — plus the MPC step on the estimate), NMPC and NMPC-RTI (every SQP

@@ -136,7 +136,7 @@ impl std::fmt::Debug for LtvMpc {
 }
 
 /// Clarabel settings for a control loop: quiet, bounded in iterations and time, and the
-/// "best exact" choices of DESIGN §9 (no equilibration, no iterative refinement, tight
+/// "best exact" choices of docs/performance.md ("Exactness and robustness of the fast path") (no equilibration, no iterative refinement, tight
 /// absolute gap). Presolve and zero dropping stay off so in-place updates are accepted.
 pub fn solver_settings(max_iter: u32, time_limit_s: f64) -> DefaultSettings<f64> {
     DefaultSettings {

@@ -6,7 +6,7 @@
 //! Both are written in absolute variables (not steps), so the rate/range/slack rows are the
 //! LTV-MPC's rows unchanged and the QP solution is the next candidate iterate. Every entry
 //! that can be non-zero is stored, so the patterns never change and Clarabel accepts
-//! in-place updates (DESIGN §9).
+//! in-place updates (docs/performance.md).
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::SupportedConeT;

@@ -1,5 +1,5 @@
 //! Linearised error model along the reference window and the condensed prediction
-//! Y = Ψ ξ(t) + Θ ΔŨ (+ reference residual response), DESIGN §3 Eq. (3–5).
+//! Y = Ψ ξ(t) + Θ ΔŨ (+ reference residual response), the paper's Eq. (3–5) (README.md).
 //!
 //! Augmented state ξ(k) = [X̃(k); Ũ(k−1)], Ã_k = [[A_k, B_k],[0, I]], B̃_k = [B_k; I],
 //! C̃ = [I₃, 0]. Θ(j,i) = C̃ Ã_{j−1}⋯Ã_{i+1} B̃_i (j = 1..Np, i = 0..Nc−1, zero for j ≤ i).

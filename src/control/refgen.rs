@@ -153,7 +153,7 @@ impl EulerReference {
         Self::along(vehicle, &segs, h0, speed_mps, dt_s, n_points)
     }
 
-    /// DESIGN §5 Case 1: 34 m east, 180° left turn of radius 10 m, 34 m west (+ `extra_m`).
+    /// Case 1 (scenarios/case1.toml): 34 m east, 180° left turn of radius 10 m, 34 m west (+ `extra_m`).
     pub fn case1(vehicle: &VehicleParams, speed_mps: f64, dt_s: f64, extra_m: f64) -> Self {
         let segs = [
             Segment::Straight { length_m: 34.0 },

@@ -61,7 +61,7 @@ fn paper_default_matches_hand_computed_values() {
 
 #[test]
 fn paper_default_runs_8_to_10_percent_above_kinematic_speed() {
-    // DESIGN §3's "8–10 %": the ratio f(x)/(2πr·x) for r = 0.3 m over 0.25–0.75 rev/s.
+    // the paper's Eq. 21–22 (src/correction)'s "8–10 %": the ratio f(x)/(2πr·x) for r = 0.3 m over 0.25–0.75 rev/s.
     // Its exact minimum is 1.0785 (at 0.446 rev/s), its maximum 1.0962 (at 0.25 rev/s).
     let c = Calibration::paper_2024();
     let r = 0.3;

@@ -17,7 +17,7 @@ pub struct EstimatorConfig {
     /// Cross-track position variance per metre travelled (side slip in turns).
     pub cross_track_var_m2_per_m: f64,
     /// Position variance per second regardless of motion: (5 cm)²/s, the ocean-current drift of
-    /// a vehicle on the bed (DESIGN §4: 0.05 m/s), which odometry cannot see.
+    /// a vehicle on the bed (the truth model (src/sim/mod.rs): 0.05 m/s), which odometry cannot see.
     pub position_var_m2_per_s: f64,
     /// Heading variance per second (gyro-free heading from tracks drifts even when straight).
     pub heading_var_rad2_per_s: f64,
@@ -53,7 +53,7 @@ pub struct DisturbanceConfig {
     /// Correlation time of the current estimate: long against a lane (the bed current changes
     /// over tens of minutes), short enough to follow a change within a few lanes.
     pub current_tau_s: f64,
-    /// Stationary 1-σ of each current component: the prior on how strong it may be (DESIGN §4:
+    /// Stationary 1-σ of each current component: the prior on how strong it may be (the truth model (src/sim/mod.rs):
     /// ~0.05 m/s at the bed). Larger makes the estimate noisier without tracking better.
     pub current_sigma_mps: f64,
     pub slip_tau_s: f64,

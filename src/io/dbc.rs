@@ -7,7 +7,7 @@
 //! value tables), so an edited DBC fails loudly with a typed error instead of silently generating
 //! different code. The same code path accepts a DBC given at run time (`from_dbc_str`) for a test
 //! bench. `dbc-codegen`'s setters truncate instead of rounding and carry physical values as f32
-//! (DESIGN §8); here conversion is f64 and rounds to the nearest raw value. The cost is one parse
+//! (can_dbc/benthic.dbc); here conversion is f64 and rounds to the nearest raw value. The cost is one parse
 //! at start-up (the embedded file is 8.8 kB) and a table lookup per frame.
 //!
 //! Scope, deliberately narrow: classic CAN (DLC ≤ 8), standard ids, little-endian integer signals
@@ -143,7 +143,7 @@ pub enum DbcError {
     },
 }
 
-/// The messages of benthic's contract (DESIGN §6).
+/// The messages of benthic's contract (docs/can.md).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum MessageKind {
     SurfaceCommand = 0,

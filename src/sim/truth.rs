@@ -23,7 +23,7 @@ pub struct TruthConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SpeedCurve {
-    /// The paper's chassis-test polynomial (DESIGN §4): tracks run 8–10 % faster than r·ω.
+    /// The paper's chassis-test polynomial (the truth model (src/sim/mod.rs)): tracks run 8–10 % faster than r·ω.
     #[default]
     Paper,
     /// Exactly r·ω, as the controller's nominal model.
