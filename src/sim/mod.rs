@@ -1,7 +1,7 @@
 //! Truth model of `benthic sim` (the stand-in for the paper's RecurDyn co-simulation): plant, sensors and their errors.
 //!
 //! The plant ([`plant::Plant`]) deliberately differs from the controller's nominal kinematics
-//! (`model.rs`) in the ways the truth model (src/sim/mod.rs) lists: actuator lag, per-track speed factor, patchy sinkage,
+//! (`model.rs`) in these ways: actuator lag, per-track speed factor, patchy sinkage,
 //! skid steering with side slip and an ocean current. The sensors ([`sensors::Sensors`]) turn the
 //! true state into the same decoded, stamped inputs the CAN driver produces.
 //!
