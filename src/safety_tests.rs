@@ -314,3 +314,92 @@ fn config_defaults_validate_and_errors_name_the_field() {
     assert_eq!(parsed.link_timeout_s, 300.0);
     assert!(toml::from_str::<SafetyConfig>("bogus = 1\n").is_err());
 }
+
+// Mutation testing (docs/reliability.md): each test below kills a mutant the suite above let
+// survive.
+
+#[test]
+fn operator_stop_while_tracking_is_a_ramp_stop_that_ends_the_mission() {
+    for avoiding in [false, true] {
+        let mut m = ModeMachine::default();
+        assert_eq!(m.update(ok()), Mode::Tracking);
+        if avoiding {
+            assert_eq!(m.set_avoiding(true), Mode::Avoiding);
+        }
+        assert_eq!(
+            m.update(cmd(Some(ModeRequest::Stop), false, false)),
+            Mode::Stopping
+        );
+        assert_eq!(m.reason(), Some(StopReason::OperatorStop));
+        assert_eq!(StopReason::OperatorStop.kind(), StopKind::Ramp);
+        assert_eq!(m.update(ok()), Mode::Stopping, "until at rest");
+        assert_eq!(m.update(rest()), Mode::Done);
+        assert_eq!(m.reason(), Some(StopReason::OperatorStop));
+        // the mission is over: a later Track does not restart it
+        assert_eq!(
+            m.update(cmd(Some(ModeRequest::Track), false, false)),
+            Mode::Done
+        );
+    }
+}
+
+#[test]
+fn unattended_is_the_default_with_auto_start_and_no_link_watchdog() {
+    let u = SafetyConfig::unattended();
+    assert_eq!(u.link_timeout_s, 0.0, "no surface link to watch");
+    assert_eq!(
+        u,
+        SafetyConfig {
+            start: StartPolicy::Auto,
+            link_timeout_s: 0.0,
+            ..SafetyConfig::default()
+        }
+    );
+    assert_eq!(SafetyConfig::default().link_timeout_s, 300.0);
+}
+
+#[test]
+fn drive_ack_timeout_is_off_at_zero_and_range_checked_otherwise() {
+    let with = |drive_ack_timeout_s| SafetyConfig {
+        drive_ack_timeout_s,
+        ..SafetyConfig::default()
+    };
+    assert_eq!(with(0.0).validate(), Ok(()), "0 = not watched");
+    assert_eq!(with(0.1).validate(), Ok(()));
+    assert_eq!(with(60.0).validate(), Ok(()));
+    for bad in [0.05, 61.0, -1.0, f64::NAN, f64::INFINITY] {
+        let e = with(bad).validate().unwrap_err().to_string();
+        assert!(e.contains("safety.drive_ack_timeout_s"), "{bad}: {e}");
+    }
+}
+
+/// Counts the ERROR events delivered while it is the thread's default subscriber.
+struct ErrorCounter(std::sync::Arc<std::sync::atomic::AtomicUsize>);
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for ErrorCounter {
+    fn on_event(&self, event: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) {
+        if *event.metadata().level() == tracing::Level::ERROR {
+            self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+}
+
+#[test]
+fn a_held_estop_is_logged_once_per_assertion_not_every_tick() {
+    use tracing_subscriber::layer::SubscriberExt;
+    let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+    let subscriber = tracing_subscriber::registry().with(ErrorCounter(count.clone()));
+    let errors = || count.load(std::sync::atomic::Ordering::Relaxed);
+    tracing::subscriber::with_default(subscriber, || {
+        let mut m = ModeMachine::default();
+        m.update(ok());
+        assert_eq!(errors(), 0);
+        for _ in 0..10 {
+            assert_eq!(m.update(cmd(None, true, false)), Mode::Fault);
+        }
+        assert_eq!(errors(), 1, "10 ticks of a held e-stop: one error line");
+        m.update(cmd(None, false, true));
+        m.update(cmd(None, true, false));
+        assert_eq!(errors(), 2, "asserted again after a clear: logged again");
+    });
+}

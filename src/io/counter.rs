@@ -193,6 +193,65 @@ mod tests {
         assert_eq!(g.check(2), Ok(()));
     }
 
+    #[test]
+    fn the_reference_is_the_last_counter_seen_and_reset_forgets_it() {
+        let mut g = CounterGuard::default();
+        assert_eq!(g.last(), None);
+        assert_eq!(g.check(5), Ok(()));
+        assert_eq!(g.last(), Some(5));
+        assert_eq!(g.check(6), Ok(()));
+        assert_eq!(g.last(), Some(6));
+        // a rejected (non-repeat) counter becomes the reference
+        assert!(g.check(12).is_err());
+        assert_eq!(g.last(), Some(12));
+        assert!(g.check(12).is_err());
+        assert_eq!(g.last(), Some(12));
+        // out of range: refused before the guard, the reference is kept
+        assert!(g.check(16).is_err());
+        assert_eq!(g.last(), Some(12));
+        g.reset();
+        assert_eq!(g.last(), None);
+    }
+
+    /// Counts the WARN events delivered while it is the thread's default subscriber.
+    struct WarnCounter(std::sync::Arc<std::sync::atomic::AtomicUsize>);
+
+    impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for WarnCounter {
+        fn on_event(
+            &self,
+            event: &tracing::Event<'_>,
+            _: tracing_subscriber::layer::Context<'_, S>,
+        ) {
+            if *event.metadata().level() == tracing::Level::WARN {
+                self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Rejections of every kind count together: a flood is logged at the 1st, 2nd, 4th, 8th …
+    /// rejection, not per frame (and not per kind).
+    #[test]
+    fn rejections_are_logged_at_powers_of_two_of_their_total() {
+        use tracing_subscriber::layer::SubscriberExt;
+        let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let subscriber = tracing_subscriber::registry().with(WarnCounter(count.clone()));
+        tracing::subscriber::with_default(subscriber, || {
+            let mut g = CounterGuard::default();
+            assert_eq!(g.check(0), Ok(()));
+            // repeat, repeat, stale, repeat, jump, repeat, stale, repeat: 8 rejections
+            for k in [0, 0, 15, 15, 4, 4, 3, 3] {
+                assert!(g.check(k).is_err(), "{k}");
+            }
+            let st = g.stats();
+            assert_eq!((st.repeated, st.stale, st.jumped), (5, 2, 1));
+            assert_eq!(
+                count.load(std::sync::atomic::Ordering::Relaxed),
+                4,
+                "warnings at the 1st, 2nd, 4th and 8th rejection"
+            );
+        });
+    }
+
     proptest! {
         #[test]
         fn counter_guard_properties(start in 0u8..=15, n in 1usize..60, max_delta in 1u8..=7, back in 1u8..=8) {
