@@ -163,48 +163,57 @@ fn bisect(b: &CurveBranch, v: f64) -> f64 {
     }
 }
 
-/// (worst |x − bisection| in units of the last place, worst iterations) over a sweep of
-/// the branch's speed range.
-fn solve_quality(b: &CurveBranch) -> (f64, u32) {
+/// Over a sweep of the branch's speed range: (worst |x − bisection| in units of the last
+/// place, worst iterations, total iterations).
+fn solve_quality(b: &CurveBranch) -> (f64, u32, u32) {
     let (v_lo, v_hi) = b.speed_range_mps();
-    let (mut ulps, mut its) = (0.0f64, 0u32);
+    let (mut ulps, mut its, mut total) = (0.0f64, 0u32, 0u32);
     for i in 1..2000 {
         let v = v_lo + (v_hi - v_lo) * f64::from(i) / 2000.0;
         let (x, n) = b.solve(v);
         let r = bisect(b, v);
         ulps = ulps.max((x - r).abs() / (f64::EPSILON * r.abs()));
         its = its.max(n);
+        total += n;
     }
-    (ulps, its)
+    (ulps, its, total)
 }
 
-/// The inverse is exact and cheap: on the paper's curve Newton converges in ≤ 6
-/// iterations to ≤ 2 ulp of an independent bisection (measured 4 and 1.1 ulp); on curves
-/// flat at one end, where Newton's steps leave the bracket and bisection takes over, within
-/// 70 iterations and 8 ulp (measured: x³ flat at 0 57 / 3.9 ulp, x⁶ 60 / 2.9 ulp). A
-/// broken Newton step shows as ~50 iterations, a broken bisection as 100 or a wrong root.
+/// The inverse is exact and cheap. Over a sweep of 1999 speeds (deterministic, so pinned at
+/// the measurement: precision to ~¼ ulp above it, total iterations not above it):
+/// - the paper's curve, forward / reverse: Newton, ≤ 4 iterations, 7954 / 7924 in total,
+///   within 1.10 / 1.00 ulp of an independent bisection;
+/// - curves flat at one end, where Newton's steps leave the bracket and bisection takes over:
+///   x³ flat at 0 ≤ 57 iterations, 31037 in total, 3.94 ulp; x⁶ ≤ 60, 45196, 2.89 ulp.
+///
+/// A broken Newton step shows as ~50 iterations, a broken bisection as 100 or a wrong root, a
+/// worse start or stopping rule as more iterations in total.
 #[test]
 fn inverse_is_exact_to_the_last_bits_in_few_iterations() {
-    let (ulps, its) = solve_quality(paper().forward());
-    assert!(
-        ulps <= 2.0 && its <= 6,
-        "paper: {ulps} ulp, {its} iterations"
-    );
     let reverse = paper_with_reverse();
-    let (ulps, its) = solve_quality(reverse.reverse().unwrap());
-    assert!(
-        ulps <= 2.0 && its <= 6,
-        "reverse: {ulps} ulp, {its} iterations"
-    );
-    for (coefficients, lo, what) in [
-        (vec![0.1, 0.0, 0.0, 1.0], 1e-9, "x³ flat at 0"),
-        (vec![0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 0.01, "x⁶"),
-    ] {
-        let b = CurveBranch::trusted(coefficients, lo, 2.0);
-        let (ulps, its) = solve_quality(&b);
+    let cases = [
+        (paper().forward().clone(), "paper", 1.25, 4, 7954),
+        (reverse.reverse().unwrap().clone(), "reverse", 1.25, 4, 7924),
+        (
+            CurveBranch::trusted(vec![0.1, 0.0, 0.0, 1.0], 1e-9, 2.0),
+            "x³ flat at 0",
+            4.2,
+            57,
+            31037,
+        ),
+        (
+            CurveBranch::trusted(vec![0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], 0.01, 2.0),
+            "x⁶",
+            3.2,
+            60,
+            45196,
+        ),
+    ];
+    for (b, what, max_ulps, max_its, max_total) in cases {
+        let (ulps, its, total) = solve_quality(&b);
         assert!(
-            ulps <= 8.0 && its <= 70,
-            "{what}: {ulps} ulp, {its} iterations"
+            ulps <= max_ulps && its <= max_its && total <= max_total,
+            "{what}: {ulps} ulp, {its} iterations, {total} in total; expected ≤ {max_ulps}, {max_its}, {max_total}"
         );
     }
     // the ends of the range are returned as they are

@@ -236,19 +236,22 @@ mod tests {
         let count = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
         let subscriber = tracing_subscriber::registry().with(WarnCounter(count.clone()));
         tracing::subscriber::with_default(subscriber, || {
+            let warnings = || count.load(std::sync::atomic::Ordering::Relaxed);
             let mut g = CounterGuard::default();
             assert_eq!(g.check(0), Ok(()));
-            // repeat, repeat, stale, repeat, jump, repeat, stale, repeat: 8 rejections
-            for k in [0, 0, 15, 15, 4, 4, 3, 3] {
+            // repeat, repeat, stale, repeat, jump, repeat, stale, repeat, jump, jump: 10
+            // rejections; which of them log (counting per kind, or a wrong total, logs others)
+            let mut logged = Vec::new();
+            for (n, k) in [0, 0, 15, 15, 4, 4, 3, 3, 10, 1].into_iter().enumerate() {
+                let before = warnings();
                 assert!(g.check(k).is_err(), "{k}");
+                if warnings() > before {
+                    logged.push(n + 1);
+                }
             }
             let st = g.stats();
-            assert_eq!((st.repeated, st.stale, st.jumped), (5, 2, 1));
-            assert_eq!(
-                count.load(std::sync::atomic::Ordering::Relaxed),
-                4,
-                "warnings at the 1st, 2nd, 4th and 8th rejection"
-            );
+            assert_eq!((st.repeated, st.stale, st.jumped), (5, 2, 3));
+            assert_eq!(logged, [1, 2, 4, 8], "rejections that logged");
         });
     }
 
