@@ -7,8 +7,10 @@ cd "$(dirname "$0")/.."
 # shellcheck source=scripts/setup-tests.sh
 . scripts/setup-tests.sh
 cargo fmt --all -- --check
-# The vcan test binary is outside --all-targets (test = false): lint it by name.
-cargo clippy --all-targets --test vcan --release -- -D warnings
+cargo clippy --all-targets --release -- -D warnings
+# The vcan test binary is outside --all-targets (test = false), and naming it beside
+# --all-targets does not lint it either: a run of its own.
+cargo clippy --test vcan --release -- -D warnings
 cargo test --release --all-targets
 # Benchmarks compile and run once each (criterion's --test mode: no timing, just a smoke run).
 for b in control sim pipeline nmpc replay; do cargo bench --bench "$b" -- --test; done

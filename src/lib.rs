@@ -1,11 +1,13 @@
 //! benthic: pure control core (model, MPC, estimators, correction, routes, supervisor) plus a thin I/O
 //! shell (CAN codec and SocketCAN in `io`, the tokio runtime of `benthic run` and `vehicle-sim` in
 //! `runtime`).
+#![forbid(unsafe_code)]
 pub mod calibrate;
 pub mod config;
 pub mod control;
 pub mod correction;
 pub mod estimate;
+pub mod fsio;
 pub mod inputs;
 pub mod io;
 pub mod logging;

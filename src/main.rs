@@ -1,11 +1,12 @@
 //! The `benthic` command line: parses arguments and hands over to the library; `anyhow` lives only here.
+#![forbid(unsafe_code)]
 
 use anyhow::{Context, Result, bail};
-use benthic::calibrate::write_atomic;
 use benthic::config::effective::Effective;
 use benthic::config::flags::RunFlags;
 use benthic::config::{DeployConfig, Overrides};
 use benthic::correction::Calibration;
+use benthic::fsio::{self, Replace};
 use benthic::io::clock::MonotonicClock;
 use benthic::report;
 use benthic::runtime::faults::FaultSpec;
@@ -189,6 +190,9 @@ struct SimArgs {
     /// Write CSV time series, summary.json and SVG plots here (with --chassis-test: the log file).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace existing files at --out (otherwise refused).
+    #[arg(long, requires = "out")]
+    force: bool,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
@@ -271,7 +275,11 @@ fn chassis(args: SimArgs) -> Result<()> {
         cfg.track_speed_noise_mps = s;
     }
     let rows = chassis_test(&cfg, scenario.vehicle, &scenario.truth, scenario.seed)?;
-    write_atomic(out, to_csv(&rows).as_bytes())?;
+    fsio::write_atomic(
+        out,
+        to_csv(&rows).as_bytes(),
+        Replace::from_force(args.force),
+    )?;
     println!(
         "wrote chassis test of scenario {} (seed {}, {} set speeds, {} s holds): {} rows to {}",
         scenario.name,
@@ -287,8 +295,7 @@ fn chassis(args: SimArgs) -> Result<()> {
 fn load_scenario(spec: &str) -> Result<Scenario> {
     let path = std::path::Path::new(spec);
     if spec.ends_with(".toml") || path.exists() {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("cannot read scenario {}", path.display()))?;
+        let text = fsio::read_text(path, "scenario", fsio::limit::CONFIG_BYTES)?;
         Ok(Scenario::from_toml_str(&text, &path.display().to_string())?)
     } else {
         Ok(Scenario::builtin(spec)?)
@@ -298,8 +305,7 @@ fn load_scenario(spec: &str) -> Result<Scenario> {
 fn load_calibration(path: Option<&PathBuf>) -> Result<Calibration> {
     Ok(match path {
         Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read calibration {}", p.display()))?;
+            let text = fsio::read_text(p, "calibration", fsio::limit::CONFIG_BYTES)?;
             Calibration::from_toml_str(&text, &p.display().to_string())?
         }
         None => Calibration::paper_2024(),
@@ -354,8 +360,7 @@ fn run_overrides(args: &RunArgs) -> Result<Overrides> {
     let safety = match &args.safety {
         Some(p) => Some((
             p.clone(),
-            std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read safety config {}", p.display()))?,
+            fsio::read_text(p, "safety config", fsio::limit::CONFIG_BYTES)?,
         )),
         None => None,
     };
@@ -591,7 +596,7 @@ fn sim(args: SimArgs) -> Result<()> {
         print!("{}", report::table(&scenario.name, &runs));
     }
     if let Some(dir) = &args.out {
-        report::write_outputs(dir, &scenario.name, &runs)?;
+        report::write_outputs(dir, &scenario.name, &runs, Replace::from_force(args.force))?;
         if !args.json {
             println!("wrote CSV, summary.json and SVG plots to {}", dir.display());
         }

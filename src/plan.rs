@@ -2,6 +2,7 @@
 //! terrain slope, obstacles, original and re-planned routes. Planning is pure; only
 //! [`write_outputs`] touches files.
 
+use crate::fsio::{self, Replace};
 use crate::route::avoid::{AvoidError, AvoidParams, Replan, plan};
 use crate::route::obstacle::Obstacle;
 use crate::route::path::Path;
@@ -19,6 +20,8 @@ pub enum PlanError {
     Avoid(#[from] AvoidError),
     #[error("cannot write {path}: {message}")]
     Write { path: String, message: String },
+    #[error(transparent)]
+    File(#[from] crate::fsio::FsError),
 }
 
 /// Reads a slope map from text, choosing the format by the file name (`.csv` or ESRI `.asc`).
@@ -119,25 +122,30 @@ pub fn write_outputs(
     plan: &RoutePlan,
     slope: &TerrainConfig,
     avoid: &AvoidParams,
+    replace: Replace,
 ) -> Result<(), PlanError> {
-    std::fs::create_dir_all(dir).map_err(|e| write_err(dir, e))?;
-    let csv = dir.join("route.csv");
-    std::fs::write(&csv, route_csv(&plan.replan.path)).map_err(|e| write_err(&csv, e))?;
     let gj = dir.join("route.geojson");
     let text =
         serde_json::to_string_pretty(&route_geojson(plan, avoid)).map_err(|e| write_err(&gj, e))?;
-    std::fs::write(&gj, text).map_err(|e| write_err(&gj, e))?;
     let svg = dir.join("plan.svg");
-    draw_plan(&svg, terrain, plan, slope, avoid).map_err(|e| write_err(&svg, e))
+    let drawing = draw_plan(terrain, plan, slope, avoid).map_err(|e| write_err(&svg, e))?;
+    let files = [
+        (
+            dir.join("route.csv"),
+            route_csv(&plan.replan.path).into_bytes(),
+        ),
+        (gj, text.into_bytes()),
+        (svg, drawing.into_bytes()),
+    ];
+    Ok(fsio::write_all_atomic(&files, replace)?)
 }
 
 fn draw_plan(
-    file: &std::path::Path,
     terrain: &Terrain,
     plan: &RoutePlan,
     slope: &TerrainConfig,
     avoid: &AvoidParams,
-) -> Result<(), Box<dyn std::error::Error>> {
+) -> Result<String, Box<dyn std::error::Error>> {
     let (x0, y0) = terrain.lower_left_corner_m();
     let cs = terrain.cell_size_m();
     let (x1, y1) = (
@@ -146,7 +154,8 @@ fn draw_plan(
     );
     let w = 1000u32;
     let h = ((w as f64) * (y1 - y0) / (x1 - x0)).clamp(300.0, 1600.0) as u32;
-    let root = SVGBackend::new(file, (w, h + 60)).into_drawing_area();
+    let mut svg = String::new();
+    let root = SVGBackend::with_string(&mut svg, (w, h + 60)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
@@ -223,7 +232,9 @@ fn draw_plan(
         BLUE.stroke_width(2),
     ))?;
     root.present()?;
-    Ok(())
+    drop(chart);
+    drop(root);
+    Ok(svg)
 }
 
 #[cfg(test)]

@@ -1,6 +1,7 @@
 //! Reports of simulation runs: the paper-style table, the JSON summary, CSV time series and SVG plots.
 //! This is shell code (it writes files); the figures come from the pure `metrics` module.
 
+use crate::fsio::{self, Replace};
 use crate::sim::runner::RunResult;
 use plotters::prelude::*;
 use serde_json::{Value, json};
@@ -19,6 +20,8 @@ pub enum ReportError {
     Csv { path: String, source: csv::Error },
     #[error("cannot draw {path}: {message}")]
     Plot { path: String, message: String },
+    #[error(transparent)]
+    File(#[from] crate::fsio::FsError),
 }
 
 /// One run as the JSON object the checks rely on (plus extra keys).
@@ -117,31 +120,37 @@ fn run_stem(r: &RunResult) -> String {
 }
 
 /// Writes `DIR/<run>.csv` per run, `trajectories.svg` and `deviation.svg`.
-pub fn write_outputs(dir: &Path, scenario: &str, runs: &[RunResult]) -> Result<(), ReportError> {
-    std::fs::create_dir_all(dir).map_err(|source| ReportError::Io {
-        path: dir.display().to_string(),
-        source,
-    })?;
+pub fn write_outputs(
+    dir: &Path,
+    scenario: &str,
+    runs: &[RunResult],
+    replace: Replace,
+) -> Result<(), ReportError> {
+    let mut files = Vec::new();
     for r in runs {
-        write_csv(&dir.join(format!("{}.csv", run_stem(r))), r)?;
+        let path = dir.join(format!("{}.csv", run_stem(r)));
+        let bytes = csv_bytes(&path, r)?;
+        files.push((path, bytes));
     }
     let summary = dir.join("summary.json");
     let text = serde_json::to_string_pretty(&report_json(scenario, runs)).unwrap_or_default();
-    std::fs::write(&summary, text).map_err(|source| ReportError::Io {
-        path: summary.display().to_string(),
-        source,
-    })?;
-    plot_trajectories(&dir.join("trajectories.svg"), scenario, runs)?;
-    plot_deviation(&dir.join("deviation.svg"), scenario, runs)?;
-    Ok(())
+    files.push((summary, text.into_bytes()));
+    let path = dir.join("trajectories.svg");
+    if let Some(svg) = plot_trajectories(&path, scenario, runs)? {
+        files.push((path, svg.into_bytes()));
+    }
+    let path = dir.join("deviation.svg");
+    let svg = plot_deviation(&path, scenario, runs)?;
+    files.push((path, svg.into_bytes()));
+    Ok(fsio::write_all_atomic(&files, replace)?)
 }
 
-fn write_csv(path: &Path, r: &RunResult) -> Result<(), ReportError> {
+fn csv_bytes(path: &Path, r: &RunResult) -> Result<Vec<u8>, ReportError> {
     let err = |source| ReportError::Csv {
         path: path.display().to_string(),
         source,
     };
-    let mut w = csv::Writer::from_path(path).map_err(err)?;
+    let mut w = csv::Writer::from_writer(Vec::new());
     w.write_record([
         "cycle",
         "t_s",
@@ -214,9 +223,9 @@ fn write_csv(path: &Path, r: &RunResult) -> Result<(), ReportError> {
         ])
         .map_err(err)?;
     }
-    w.flush().map_err(|source| ReportError::Io {
+    w.into_inner().map_err(|e| ReportError::Io {
         path: path.display().to_string(),
-        source,
+        source: e.into_error(),
     })
 }
 
@@ -236,9 +245,13 @@ fn plot_err(path: &Path, e: impl std::fmt::Display) -> ReportError {
     }
 }
 
-fn plot_trajectories(path: &Path, scenario: &str, runs: &[RunResult]) -> Result<(), ReportError> {
+fn plot_trajectories(
+    path: &Path,
+    scenario: &str,
+    runs: &[RunResult],
+) -> Result<Option<String>, ReportError> {
     let Some(first) = runs.first() else {
-        return Ok(());
+        return Ok(None);
     };
     let pts = runs
         .iter()
@@ -251,7 +264,8 @@ fn plot_trajectories(path: &Path, scenario: &str, runs: &[RunResult]) -> Result<
         y1 = y1.max(p.y_m);
     }
     let pad = 0.05 * (x1 - x0).max(y1 - y0).max(1.0);
-    let root = SVGBackend::new(path, (1000, 700)).into_drawing_area();
+    let mut svg = String::new();
+    let root = SVGBackend::with_string(&mut svg, (1000, 700)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
@@ -297,16 +311,20 @@ fn plot_trajectories(path: &Path, scenario: &str, runs: &[RunResult]) -> Result<
         .border_style(BLACK)
         .draw()
         .map_err(|e| plot_err(path, e))?;
-    root.present().map_err(|e| plot_err(path, e))
+    root.present().map_err(|e| plot_err(path, e))?;
+    drop(chart);
+    drop(root);
+    Ok(Some(svg))
 }
 
-fn plot_deviation(path: &Path, scenario: &str, runs: &[RunResult]) -> Result<(), ReportError> {
+fn plot_deviation(path: &Path, scenario: &str, runs: &[RunResult]) -> Result<String, ReportError> {
     let t_max = runs
         .iter()
         .flat_map(|r| r.records.last().map(|c| c.t_s))
         .fold(1.0, f64::max);
     let d_max = runs.iter().map(|r| r.tracking.max_m).fold(0.7, f64::max) * 1.05;
-    let root = SVGBackend::new(path, (1000, 500)).into_drawing_area();
+    let mut svg = String::new();
+    let root = SVGBackend::with_string(&mut svg, (1000, 500)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_err(path, e))?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
@@ -346,5 +364,8 @@ fn plot_deviation(path: &Path, scenario: &str, runs: &[RunResult]) -> Result<(),
         .border_style(BLACK)
         .draw()
         .map_err(|e| plot_err(path, e))?;
-    root.present().map_err(|e| plot_err(path, e))
+    root.present().map_err(|e| plot_err(path, e))?;
+    drop(chart);
+    drop(root);
+    Ok(svg)
 }

@@ -42,6 +42,10 @@ pub fn embedded_terrain(name: &str) -> Option<&'static str> {
         .map(|(_, t)| *t)
 }
 
+/// Most control cycles a mission may have: the reference is sampled once per cycle (40 bytes
+/// each, 160 MB at the cap; 4.6 days at 0.1 s).
+pub const MAX_CYCLES: usize = 4_000_000;
+
 /// Errors from reading or validating a scenario. `origin` is the file path (or `builtin:NAME`).
 #[derive(Debug, Error)]
 pub enum ScenarioError {
@@ -183,8 +187,8 @@ impl Scenario {
         if !(raw.period_s.is_finite() && (0.01..=10.0).contains(&raw.period_s)) {
             return Err(range("period_s", raw.period_s.to_string(), "0.01..=10.0 s"));
         }
-        if !(1..=10_000_000).contains(&raw.cycles) {
-            return Err(range("cycles", raw.cycles.to_string(), "1..=10000000"));
+        if !(1..=MAX_CYCLES).contains(&raw.cycles) {
+            return Err(range("cycles", raw.cycles.to_string(), "1..=4000000"));
         }
         let vehicle: VehicleParams = section(origin, "vehicle", raw.vehicle)?;
         vehicle

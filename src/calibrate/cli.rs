@@ -4,7 +4,6 @@
 //! is written to a temporary file in the target directory and renamed over the target, so a
 //! reader never sees half a calibration.
 
-use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
@@ -14,6 +13,7 @@ use super::{
     CalibrateConfig, CalibrateError, LogText, OutputMeta, calibrate, plot, report, to_calibration,
 };
 use crate::correction::{Calibration, SourceLog};
+use crate::fsio::{self, Replace};
 
 /// Everything the `calibrate` subcommand was told.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,6 +32,8 @@ pub struct CliOptions {
     pub date: String,
     /// e.g. "benthic 0.1.0".
     pub tool_version: String,
+    /// Replace an existing `out` / `plot` (otherwise refused).
+    pub force: bool,
 }
 
 /// What the run produced.
@@ -69,34 +71,14 @@ pub fn iso_date_from_unix_s(unix_s: u64) -> String {
     format!("{year:04}-{month:02}-{day:02}")
 }
 
-/// Writes `bytes` to `path` through a temporary file in the same directory and a rename
-/// (creating the directory if needed).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), CalibrateError> {
-    let err = |error| CalibrateError::Write {
-        path: path.display().to_string(),
-        error,
+/// Writes one output of the run (fsio::write_atomic; an existing file only with `force`).
+fn write_output(path: &Path, bytes: &[u8], force: bool) -> Result<(), CalibrateError> {
+    let replace = if force {
+        Replace::Allowed
+    } else {
+        Replace::Never
     };
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let file_name = path.file_name().map_or_else(
-        || "output".to_string(),
-        |n| n.to_string_lossy().into_owned(),
-    );
-    let tmp = dir.join(format!(".{file_name}.tmp-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(err)?;
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    if let Err(e) = result {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(err(e));
-    }
-    Ok(())
+    Ok(fsio::write_atomic(path, bytes, replace)?)
 }
 
 fn header_comment(c: &Calibration, meta: &OutputMeta) -> String {
@@ -123,10 +105,7 @@ pub fn run_cli(opts: &CliOptions) -> Result<CliOutput, CalibrateError> {
     let mut source_logs = Vec::with_capacity(opts.logs.len());
     for path in &opts.logs {
         let shown = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|error| CalibrateError::Read {
-            path: shown.clone(),
-            error,
-        })?;
+        let bytes = fsio::read_bytes(path, "chassis-test log", fsio::limit::LOG_BYTES)?;
         source_logs.push(SourceLog {
             file: path
                 .file_name()
@@ -177,11 +156,11 @@ pub fn run_cli(opts: &CliOptions) -> Result<CliOutput, CalibrateError> {
     };
     let mut written = Vec::new();
     if let Some(out) = &opts.out {
-        write_atomic(out, toml.as_bytes())?;
+        write_output(out, toml.as_bytes(), opts.force)?;
         written.push(out.clone());
     }
     if let (Some(p), Some(svg)) = (&opts.plot, &svg) {
-        write_atomic(p, svg.as_bytes())?;
+        write_output(p, svg.as_bytes(), opts.force)?;
         written.push(p.clone());
     }
     let stdout = if opts.json {
@@ -245,17 +224,21 @@ mod tests {
     }
 
     #[test]
-    fn atomic_write_replaces_and_leaves_no_temp_file() {
-        let dir = match tempfile::tempdir() {
-            Ok(d) => d,
-            Err(e) => panic!("{e}"),
-        };
+    fn an_output_is_replaced_only_with_force_and_no_temp_file_is_left() {
+        let dir = tempfile::tempdir().expect("tempdir");
         let p = dir.path().join("c.toml");
-        for text in ["first", "second"] {
-            if let Err(e) = write_atomic(&p, text.as_bytes()) {
-                panic!("{e}");
-            }
-        }
+        write_output(&p, b"first", false).expect("first write");
+        let e = write_output(&p, b"second", false)
+            .err()
+            .map(|e| e.to_string());
+        assert_eq!(
+            e,
+            Some(format!(
+                "{} already exists (use --force to replace it)",
+                p.display()
+            ))
+        );
+        write_output(&p, b"second", true).expect("forced write");
         assert_eq!(std::fs::read_to_string(&p).unwrap_or_default(), "second");
         let names: Vec<String> = std::fs::read_dir(dir.path())
             .map(|rd| {
@@ -266,10 +249,9 @@ mod tests {
             .unwrap_or_default();
         assert_eq!(names, vec!["c.toml".to_string()]);
         // A missing directory is created; a file in the way is an error naming the target.
-        let nested = dir.path().join("new/dir/c.toml");
-        assert!(write_atomic(&nested, b"x").is_ok());
+        assert!(write_output(&dir.path().join("new/dir/c.toml"), b"x", false).is_ok());
         let bad = dir.path().join("c.toml/d.toml");
-        let msg = write_atomic(&bad, b"x").err().map(|e| e.to_string());
+        let msg = write_output(&bad, b"x", false).err().map(|e| e.to_string());
         assert!(
             msg.as_ref().is_some_and(|m| m.contains("c.toml/d.toml")),
             "{msg:?}"

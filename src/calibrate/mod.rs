@@ -21,7 +21,7 @@ use crate::correction::{
 };
 use crate::inputs::Track;
 
-pub use cli::{CliOptions, CliOutput, iso_date_from_unix_s, run_cli, write_atomic};
+pub use cli::{CliOptions, CliOutput, iso_date_from_unix_s, run_cli};
 pub use csv_log::{InputKind, ParsedLog, Sample, parse_log};
 pub use fit::{CvScore, DegreeChoice, FitConfig, TrackFit, fit_track, huber_fit};
 pub use steady::{Exclusion, SteadyConfig, SteadyPoint, detect_steady};
@@ -119,8 +119,8 @@ pub enum CalibrateError {
     Read { path: String, error: std::io::Error },
     #[error("{path}: not UTF-8 text (invalid byte at offset {offset})")]
     NotUtf8 { path: String, offset: usize },
-    #[error("cannot write {path}: {error}")]
-    Write { path: String, error: std::io::Error },
+    #[error(transparent)]
+    File(#[from] crate::fsio::FsError),
     #[error("cannot draw {path}: {message}")]
     Plot { path: String, message: String },
 }

@@ -9,8 +9,9 @@ use benthic::record::mcap_sink::{McapConfig, McapRecorder, Node};
 use benthic::record::recipe::{RunRecipe, Source};
 use benthic::record::{Recorder, Tee};
 use benthic::replay::driver::{CheckOptions, replay};
-use benthic::replay::{Format, Log, candump_log, detect, following_parts, mcap_log, onto};
+use benthic::replay::{Format, Log, candump_log, detect, mcap_log, onto};
 use benthic::runtime::inproc::InProcLoop;
+use benthic::runtime::mission::check_time_scale;
 use benthic::safety::{SafetyConfig, StartPolicy};
 use benthic::supervisor::ControllerChoice;
 use std::path::PathBuf;
@@ -204,6 +205,9 @@ pub struct ReplayArgs {
     /// Write the readable part of a damaged (killed-writer) MCAP file here, finished.
     #[arg(long)]
     pub recover: Option<PathBuf>,
+    /// --recover: replace the output file if it exists (otherwise refused).
+    #[arg(long, requires = "recover")]
+    pub force: bool,
     /// candump logs: setpoint tolerance of --check in rad/s (0 = identical frames).
     #[arg(long, default_value_t = 0.0)]
     pub tolerance_rad_s: f64,
@@ -235,19 +239,18 @@ pub struct ReplayArgs {
     pub json: bool,
 }
 
-fn read_log(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunRecipe>) -> Result<Log> {
-    let first = &args.logs[0];
-    let head = std::fs::read(first).with_context(|| format!("cannot read {}", first.display()))?;
-    match detect(first, &head[..head.len().min(8192)])? {
-        Format::Mcap => {
-            let mut paths = args.logs.clone();
-            if paths.len() == 1 {
-                paths.extend(following_parts(first));
-            }
-            Ok(mcap_log::read(&paths)?)
-        }
+fn read_log(
+    args: &ReplayArgs,
+    logs: &[PathBuf],
+    candump_recipe: &dyn Fn() -> Result<RunRecipe>,
+) -> Result<Log> {
+    let first = &logs[0];
+    let head = benthic::fsio::read_head(first, "recording", 8192)?;
+    match detect(first, &head)? {
+        Format::Mcap if logs.len() == 1 => Ok(mcap_log::read_run(first)?),
+        Format::Mcap => Ok(mcap_log::read(logs)?),
         Format::Candump => {
-            let (mut log, skipped) = candump_log::read(&args.logs, args.time_scale)?;
+            let (mut log, skipped) = candump_log::read(logs, args.time_scale)?;
             if skipped > 0 {
                 eprintln!("benthic replay: {skipped} remote/error/29-bit frames skipped");
             }
@@ -271,8 +274,14 @@ fn progress_bar(ticks: u64) -> indicatif::ProgressBar {
 
 /// `benthic replay`.
 pub fn replay_cmd(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunRecipe>) -> Result<()> {
+    check_time_scale(args.time_scale).context("--time-scale")?;
+    check_time_scale(args.rate).context("--rate")?;
     if let Some(out) = &args.recover {
-        let r = mcap_log::recover(&args.logs[0], out)?;
+        let r = mcap_log::recover(
+            &args.logs[0],
+            out,
+            benthic::fsio::Replace::from_force(args.force),
+        )?;
         eprintln!(
             "benthic replay: recovered {} messages from {} into {}{}",
             r.messages,
@@ -283,12 +292,20 @@ pub fn replay_cmd(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunReci
                 l.truncated_bytes, l.last_message_s
             ))
         );
+        for e in &r.skipped {
+            eprintln!("benthic replay: left out a damaged record: {e}");
+        }
         if args.json && !args.check && args.onto.is_none() {
             println!("{}", serde_json::to_string(&r)?);
             return Ok(());
         }
     }
-    let log = read_log(args, candump_recipe)?;
+    // After --recover, what is replayed is the recovered file: the part of the input that verified.
+    let logs = match &args.recover {
+        Some(out) => vec![out.clone()],
+        None => args.logs.clone(),
+    };
+    let log = read_log(args, &logs, candump_recipe)?;
     for (p, l) in &log.losses {
         eprintln!(
             "benthic replay: {} was not finished (writer killed?): read up to the last complete \
@@ -367,8 +384,12 @@ pub fn replay_cmd(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunReci
     Ok(())
 }
 
-fn read(path: &std::path::Path, what: &str) -> Result<String> {
-    std::fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))
+fn read(path: &std::path::Path, what: &'static str) -> Result<String> {
+    Ok(benthic::fsio::read_text(
+        path,
+        what,
+        benthic::fsio::limit::CONFIG_BYTES,
+    )?)
 }
 
 /// Where a scenario spec comes from, as `load_scenario` resolves it.
@@ -451,8 +472,7 @@ pub fn load_safety(
 ) -> Result<SafetyConfig> {
     let mut safety = match path {
         Some(p) => {
-            let text = std::fs::read_to_string(p)
-                .with_context(|| format!("cannot read safety config {}", p.display()))?;
+            let text = read(p, "safety config")?;
             toml::from_str::<SafetyConfig>(&text)
                 .with_context(|| format!("{}: invalid safety config", p.display()))?
         }

@@ -6,6 +6,7 @@ use anyhow::{Context, Result, bail};
 use benthic::calibrate::{
     CalibrateConfig, CliOptions, DegreeChoice, InputKind, iso_date_from_unix_s, run_cli,
 };
+use benthic::fsio::{self, Replace};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -40,6 +41,9 @@ pub struct PlanArgs {
     /// Write route.csv, route.geojson and plan.svg here.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Replace existing files in --out (otherwise refused).
+    #[arg(long, requires = "out")]
+    force: bool,
 }
 
 #[derive(clap::Args)]
@@ -66,6 +70,9 @@ pub struct CalibrateArgs {
     /// Draw points, fit, nominal r·ω and residuals per track to this SVG.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Replace an existing --out / --plot file (otherwise refused).
+    #[arg(long)]
+    force: bool,
     /// Print one JSON object instead of the text report.
     #[arg(long)]
     json: bool,
@@ -131,20 +138,24 @@ pub fn calibrate(args: CalibrateArgs) -> Result<()> {
         name: args.name,
         date: args.date.unwrap_or_else(today),
         tool_version: format!("benthic {}", env!("CARGO_PKG_VERSION")),
+        force: args.force,
     };
     let out = run_cli(&opts)?;
     print!("{}", out.stdout);
     Ok(())
 }
 
-fn read(path: &std::path::Path, what: &str) -> Result<String> {
-    std::fs::read_to_string(path).with_context(|| format!("cannot read {what} {}", path.display()))
+fn read(path: &std::path::Path, what: &'static str, limit: u64) -> Result<String> {
+    Ok(fsio::read_text(path, what, limit)?)
 }
 
 pub fn plan(args: PlanArgs) -> Result<()> {
     use benthic::route::{avoid::AvoidParams, lawnmower, terrain::TerrainConfig};
     let origin = args.terrain.display().to_string();
-    let terrain = benthic::plan::terrain_from_str(&read(&args.terrain, "terrain")?, &origin)?;
+    let terrain = benthic::plan::terrain_from_str(
+        &read(&args.terrain, "terrain", fsio::limit::TERRAIN_BYTES)?,
+        &origin,
+    )?;
     let avoid = AvoidParams {
         margin_m: args.margin_m,
         min_turn_radius_m: args.min_turn_radius_m,
@@ -156,7 +167,7 @@ pub fn plan(args: PlanArgs) -> Result<()> {
     };
     slope.validate()?;
     let route = if let Some(p) = &args.route {
-        let text = read(p, "route")?;
+        let text = read(p, "route", fsio::limit::CONFIG_BYTES)?;
         let origin = p.display().to_string();
         if origin.to_ascii_lowercase().ends_with(".csv") {
             lawnmower::route_from_csv_str(&text, &origin, benthic::model::Pose::default())?
@@ -208,7 +219,14 @@ pub fn plan(args: PlanArgs) -> Result<()> {
         );
     }
     if let Some(dir) = &args.out {
-        benthic::plan::write_outputs(dir, &terrain, &result, &slope, &avoid)?;
+        benthic::plan::write_outputs(
+            dir,
+            &terrain,
+            &result,
+            &slope,
+            &avoid,
+            Replace::from_force(args.force),
+        )?;
         println!(
             "wrote route.csv, route.geojson and plan.svg to {}",
             dir.display()

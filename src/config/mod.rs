@@ -79,7 +79,8 @@ pub struct Fs;
 
 impl FileSource for Fs {
     fn read(&self, path: &Path) -> Result<String, String> {
-        std::fs::read_to_string(path).map_err(|e| e.to_string())
+        crate::fsio::read_text(path, "file", crate::fsio::limit::CONFIG_BYTES)
+            .map_err(|e| e.to_string())
     }
 }
 

@@ -230,6 +230,11 @@ impl McapRecorder {
             self.started_unix_ns.to_string(),
         );
         meta.insert("part".to_string(), self.part.to_string());
+        // Identifies this run's parts among stale ones an older run left under the same names.
+        meta.insert(
+            "run".to_string(),
+            format!("{:016x}-{:x}", self.started_unix_ns, std::process::id()),
+        );
         meta.insert(
             "part_start_ns".to_string(),
             (at.as_nanos() as u64).to_string(),

@@ -134,8 +134,12 @@ impl RunRecipe {
         serde_json::to_string(self).unwrap_or_default()
     }
 
+    /// Parses a recipe and checks its time scale (the one field every reader uses directly,
+    /// `replay --onto` included, before any core is built).
     pub fn from_json(text: &str) -> Result<Self, RecipeError> {
-        serde_json::from_str(text).map_err(|e| RecipeError::Json(e.to_string()))
+        let r: Self = serde_json::from_str(text).map_err(|e| RecipeError::Json(e.to_string()))?;
+        crate::runtime::mission::check_time_scale(r.time_scale)?;
+        Ok(r)
     }
 }
 

@@ -18,6 +18,10 @@ pub const STATUS_ID: u16 = 0x200;
 /// tick computed (or, in `run --candump` logs, share its stamp).
 pub const STARTUP_WINDOW: Duration = Duration::from_millis(20);
 
+/// Longest time a log may span (~32 years): its offsets, scaled by any allowed time scale and
+/// rate, stay representable as durations and deadlines.
+pub const MAX_SPAN: Duration = Duration::from_secs(1_000_000_000);
+
 /// Reads the log(s) in order; `time_scale` is the recorded run's `--time-scale`.
 pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayError> {
     let k = if time_scale.is_finite() && time_scale > 0.0 {
@@ -61,6 +65,24 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
                 None => skipped += 1,
             }
         }
+    }
+    let (lo, hi) = lines
+        .iter()
+        .fold((Duration::MAX, Duration::ZERO), |(lo, hi), (t, _)| {
+            (lo.min(*t), hi.max(*t))
+        });
+    let span = hi.saturating_sub(lo);
+    if span > MAX_SPAN {
+        return Err(ReplayError::Content {
+            path: paths.first().cloned().unwrap_or_default(),
+            message: format!(
+                "timestamps span {:.0} s (from {:.6} to {:.6}); allowed at most {} s",
+                span.as_secs_f64(),
+                lo.as_secs_f64(),
+                hi.as_secs_f64(),
+                MAX_SPAN.as_secs()
+            ),
+        });
     }
     let first_tick = lines
         .iter()

@@ -5,6 +5,7 @@
 //! writes the readable part into a new, properly finished file.
 
 use super::{Event, Format, Log, Loss, ReplayError, TickOutputs};
+use crate::fsio::Replace;
 use crate::io::frame::RawFrame;
 use crate::record::channels;
 use crate::record::mcap_sink::RECIPE_METADATA;
@@ -63,8 +64,11 @@ fn message_body(body: &[u8]) -> Option<RawMessage<'_>> {
     })
 }
 
-/// Splits `buf` into (opcode, body) records; returns them and where the last complete one ends.
-fn records_in(buf: &[u8]) -> (Vec<(u8, &[u8])>, usize) {
+/// (opcode, body, offset of the record in its buffer).
+type RecordAt<'a> = (u8, &'a [u8], usize);
+
+/// Splits `buf` into records; returns them and where the last complete one ends.
+fn records_in(buf: &[u8]) -> (Vec<RecordAt<'_>>, usize) {
     let mut out = Vec::new();
     let mut off = 0usize;
     while buf.len() - off >= 9 {
@@ -79,7 +83,7 @@ fn records_in(buf: &[u8]) -> (Vec<(u8, &[u8])>, usize) {
         else {
             break;
         };
-        out.push((buf[off], &buf[body_start..end]));
+        out.push((buf[off], &buf[body_start..end], off));
         off = end;
     }
     (out, off)
@@ -97,10 +101,27 @@ fn parse<'b>(op: u8, b: &'b [u8], path: &Path) -> Result<Record<'b>, ReplayError
     mcap::read::parse_record(op, b).map_err(|e| bad(path, format!("record {op:#04x}: {e}")))
 }
 
+/// Where a record sits: its byte offset in the file, or inside the chunk at that offset.
+#[derive(Debug, Clone, Copy)]
+enum At {
+    File(usize),
+    InChunk { chunk: usize },
+}
+
+impl std::fmt::Display for At {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            At::File(o) => write!(f, "byte {o}"),
+            At::InChunk { chunk } => write!(f, "the chunk at byte {chunk}"),
+        }
+    }
+}
+
 fn on_record(
     scan: &mut Scan<'_>,
     opcode: u8,
     body: &[u8],
+    at: At,
     path: &Path,
     on_msg: &mut OnMessage<'_>,
 ) -> Result<Option<u64>, ReplayError> {
@@ -127,14 +148,24 @@ fn on_record(
             }
         }
         op::CHUNK => {
+            let At::File(chunk_at) = at else {
+                // MCAP forbids it; refusing it also keeps the walk flat (no recursion).
+                return Err(bad(path, format!("{at}: a chunk inside a chunk")));
+            };
             let Record::Chunk { header, data } = parse(opcode, body, path)? else {
                 return Ok(None);
             };
             let inner: Cow<'_, [u8]> = match header.compression.as_str() {
                 "" => data,
                 "zstd" => Cow::Owned(
-                    super::mcap_bounds::decompress_zstd(&data, header.uncompressed_size)
-                        .map_err(|e| bad(path, format!("damaged zstd chunk: {e}")))?,
+                    super::mcap_bounds::decompress_zstd(&data, header.uncompressed_size).map_err(
+                        |e| {
+                            bad(
+                                path,
+                                format!("chunk at byte {chunk_at}: damaged zstd data: {e}"),
+                            )
+                        },
+                    )?,
                 ),
                 other => {
                     return Err(bad(
@@ -143,13 +174,30 @@ fn on_record(
                     ));
                 }
             };
+            // 0: the writer did not compute one.
+            if header.uncompressed_crc != 0 {
+                let crc = crc32fast::hash(&inner);
+                if crc != header.uncompressed_crc {
+                    return Err(bad(
+                        path,
+                        format!(
+                            "chunk at byte {chunk_at}: CRC mismatch (computed {crc:#010x}, recorded {:#010x}): the file is damaged",
+                            header.uncompressed_crc
+                        ),
+                    ));
+                }
+            }
             let (recs, end) = records_in(&inner);
             if end != inner.len() {
-                return Err(bad(path, "damaged chunk: a record runs past its end"));
+                return Err(bad(
+                    path,
+                    format!("chunk at byte {chunk_at}: a record runs past the chunk's end"),
+                ));
             }
             let mut last = None;
-            for (op, b) in recs {
-                if let Some(t) = on_record(scan, op, b, path, on_msg)? {
+            let inside = At::InChunk { chunk: chunk_at };
+            for (op, b, _) in recs {
+                if let Some(t) = on_record(scan, op, b, inside, path, on_msg)? {
                     last = Some(last.map_or(t, |l: u64| l.max(t)));
                 }
             }
@@ -161,12 +209,34 @@ fn on_record(
 }
 
 /// Walks `buf` (one MCAP file) to its last complete top-level record, handing every message
-/// to `on_msg` in file order (chunks decompressed).
+/// to `on_msg` in file order (chunks decompressed). Every CRC the writer stored is verified:
+/// each chunk's, the data section's (in Data End) and the summary's (in the footer); a
+/// mismatch is an error naming the offset. A file that ends in the closing magic but whose
+/// records do not walk to its footer is damaged, not cut short by a killed writer.
 pub fn scan_with<'a>(
     buf: &[u8],
     path: &Path,
     on_msg: &mut OnMessage<'_>,
 ) -> Result<Scan<'a>, ReplayError> {
+    walk(buf, path, on_msg, None)
+}
+
+/// [`scan_with`], or with `salvage` given: a damaged record (a chunk whose CRC or data does not
+/// verify, a section CRC mismatch) is skipped and its error pushed there, and the walk goes on.
+fn walk<'a>(
+    buf: &[u8],
+    path: &Path,
+    on_msg: &mut OnMessage<'_>,
+    mut salvage: Option<&mut Vec<String>>,
+) -> Result<Scan<'a>, ReplayError> {
+    let mut fail = |e: ReplayError| match salvage.as_deref_mut() {
+        Some(skipped) => {
+            skipped.push(e.to_string());
+            Ok(())
+        }
+        None => Err(e),
+    };
+    let magic = mcap::MAGIC.len();
     let body = buf
         .strip_prefix(mcap::MAGIC)
         .ok_or_else(|| bad(path, "no MCAP magic"))?;
@@ -174,14 +244,42 @@ pub fn scan_with<'a>(
     let (recs, end) = records_in(body);
     let mut footer_at = None;
     let mut last_log = 0u64;
-    for (i, (opcode, b)) in recs.iter().enumerate() {
-        if *opcode == op::FOOTER {
-            footer_at = Some(i);
-            break;
+    for (i, &(opcode, b, off)) in recs.iter().enumerate() {
+        let at = magic + off;
+        match opcode {
+            op::FOOTER => {
+                check_summary_crc(buf, b, at, path).or_else(&mut fail)?;
+                footer_at = Some(i);
+                break;
+            }
+            op::DATA_END => check_data_crc(buf, b, at, path).or_else(&mut fail)?,
+            _ => {}
         }
-        if let Some(t) = on_record(&mut s, *opcode, b, path, on_msg)? {
-            last_log = last_log.max(t);
+        match on_record(&mut s, opcode, b, At::File(at), path, on_msg) {
+            Ok(Some(t)) => last_log = last_log.max(t),
+            Ok(None) => {}
+            Err(e) => fail(e)?,
         }
+    }
+    let closed = body[end..].ends_with(mcap::MAGIC);
+    if footer_at.is_none() && closed && body.len() - end > magic {
+        fail(bad(
+            path,
+            format!(
+                "damaged record at byte {}: its length runs past the end of the file, which is finished (closing magic present)",
+                magic + end
+            ),
+        ))?;
+    }
+    if footer_at.is_some() && !body[end..].starts_with(mcap::MAGIC) {
+        // A killed writer never leaves a whole footer: what follows it was damaged.
+        fail(bad(
+            path,
+            format!(
+                "the footer is not followed by the closing magic at byte {}: the file is damaged",
+                magic + end
+            ),
+        ))?;
     }
     let complete = footer_at.is_some() && body[end..].starts_with(mcap::MAGIC);
     if !complete {
@@ -196,6 +294,80 @@ pub fn scan_with<'a>(
         });
     }
     Ok(s)
+}
+
+/// Data End holds the CRC of every byte before it (0: not computed).
+fn check_data_crc(buf: &[u8], body: &[u8], at: usize, path: &Path) -> Result<(), ReplayError> {
+    let recorded = body
+        .get(..4)
+        .map_or(0, |b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+    if recorded == 0 {
+        return Ok(());
+    }
+    let crc = crc32fast::hash(&buf[..at]);
+    if crc != recorded {
+        return Err(bad(
+            path,
+            format!(
+                "data section CRC mismatch (computed {crc:#010x}, recorded {recorded:#010x} at byte {at}): the file is damaged"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The footer's CRC covers the summary section (from `summary_start`, or the footer itself when
+/// there is none) through the footer's `summary_offset_start` (0: not computed).
+fn check_summary_crc(buf: &[u8], body: &[u8], at: usize, path: &Path) -> Result<(), ReplayError> {
+    let (Some(start), Some(crc_bytes)) = (u64_at(body, 0), body.get(16..20)) else {
+        return Err(bad(path, format!("footer at byte {at}: too short")));
+    };
+    let recorded = u32::from_le_bytes([crc_bytes[0], crc_bytes[1], crc_bytes[2], crc_bytes[3]]);
+    if recorded == 0 {
+        return Ok(());
+    }
+    // Through summary_offset_start: the record's 9-byte header and two u64 fields.
+    let covered_end = at + 9 + 16;
+    let from = match usize::try_from(start) {
+        Ok(0) => at,
+        Ok(s) if s <= at => s,
+        _ => {
+            return Err(bad(
+                path,
+                format!("footer at byte {at}: summary_start {start} is past the footer"),
+            ));
+        }
+    };
+    let crc = crc32fast::hash(&buf[from..covered_end]);
+    if crc != recorded {
+        return Err(bad(
+            path,
+            format!(
+                "summary CRC mismatch (computed {crc:#010x}, recorded {recorded:#010x} in the footer at byte {at}): the file is damaged"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// [`scan`] keeping what verifies: damaged records are skipped, their errors returned.
+pub fn scan_salvage<'a>(buf: &[u8], path: &Path) -> Result<(Scan<'a>, Vec<String>), ReplayError> {
+    let mut msgs: Vec<RawMessage<'a>> = Vec::new();
+    let mut skipped = Vec::new();
+    let mut s = walk(
+        buf,
+        path,
+        &mut |_, m| {
+            msgs.push(RawMessage {
+                data: Cow::Owned(m.data.into_owned()),
+                ..m
+            });
+            Ok(())
+        },
+        Some(&mut skipped),
+    )?;
+    s.messages = msgs;
+    Ok((s, skipped))
 }
 
 /// [`scan_with`] collecting every message.
@@ -243,13 +415,82 @@ pub fn frame_of(data: &[u8]) -> Option<RawFrame> {
     RawFrame::new(u16::try_from(j.id).ok()?, &bytes[..hex.len() / 2])
 }
 
-/// Reads one recording (all its parts, in order) into a [`Log`].
+/// Which run a part belongs to and its number in it, from its `benthic.recipe` metadata
+/// (`run`, or `started_unix_ns` in recordings made before parts carried a run id).
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct PartId {
+    run: Option<String>,
+    part: Option<u32>,
+}
+
+fn part_id(s: &Scan<'_>) -> PartId {
+    let m = s.metadata.iter().find(|m| m.name == RECIPE_METADATA);
+    let get = |k: &str| m.and_then(|m| m.metadata.get(k)).cloned();
+    PartId {
+        run: get("run").or_else(|| get("started_unix_ns")),
+        part: get("part").and_then(|p| p.parse().ok()),
+    }
+}
+
+/// Reads one recording from the parts given, in order: each must be the next part of the same
+/// run as the first (an error otherwise: files of two runs are not one log).
 pub fn read(paths: &[PathBuf]) -> Result<Log, ReplayError> {
     let mut log = empty_log(paths);
-    for path in paths {
+    let mut first: Option<PartId> = None;
+    for (i, path) in paths.iter().enumerate() {
         let buf = super::read_bytes(path)?;
-        read_part(&mut log, &buf, path)?;
+        let id = read_part(&mut log, &buf, path)?;
+        let first = first.get_or_insert_with(|| id.clone());
+        if i > 0 && !follows(first, &id, i) {
+            return Err(bad(
+                path,
+                format!(
+                    "not part {i} of the run in {} (run {:?} part {:?}, expected run {:?} part {i})",
+                    paths[0].display(),
+                    id.run,
+                    id.part,
+                    first.run
+                ),
+            ));
+        }
     }
+    Ok(log)
+}
+
+fn follows(first: &PartId, id: &PartId, i: usize) -> bool {
+    id.run.is_some() && id.run == first.run && id.part.map(|p| p as usize) == Some(i)
+}
+
+/// Reads the recording `first` and the rotated parts after it (`a-0001.mcap`, …) that belong to
+/// its run; the first part that does not (a stale file of an older run under the same name)
+/// ends the recording, with a warning naming it.
+pub fn read_run(first: &Path) -> Result<Log, ReplayError> {
+    let mut paths = vec![first.to_path_buf()];
+    let mut log = empty_log(&paths);
+    let buf = super::read_bytes(first)?;
+    let head = read_part(&mut log, &buf, first)?;
+    for (i, path) in super::following_parts(first).into_iter().enumerate() {
+        let buf = super::read_bytes(&path)?;
+        let mut part = empty_log(std::slice::from_ref(&path));
+        let id = read_part(&mut part, &buf, &path)?;
+        if !follows(&head, &id, i + 1) {
+            tracing::warn!(path = %path.display(), "a stale part of another run: not read");
+            eprintln!(
+                "benthic replay: {} is not part {} of this run (run {:?} part {:?}): not read, nor any part after it",
+                path.display(),
+                i + 1,
+                id.run,
+                id.part
+            );
+            break;
+        }
+        log.events.append(&mut part.events);
+        log.outputs.append(&mut part.outputs);
+        log.messages += part.messages;
+        log.losses.append(&mut part.losses);
+        paths.push(path);
+    }
+    log.files = paths;
     Ok(log)
 }
 
@@ -276,7 +517,7 @@ fn empty_log(paths: &[PathBuf]) -> Log {
     }
 }
 
-fn read_part(log: &mut Log, buf: &[u8], path: &Path) -> Result<(), ReplayError> {
+fn read_part(log: &mut Log, buf: &[u8], path: &Path) -> Result<PartId, ReplayError> {
     let mut ids: Option<[Option<u16>; 3]> = None;
     let (events, outputs, messages) = (&mut log.events, &mut log.outputs, &mut log.messages);
     let s = scan_with(buf, path, &mut |scan, m| {
@@ -325,15 +566,16 @@ fn read_part(log: &mut Log, buf: &[u8], path: &Path) -> Result<(), ReplayError> 
     {
         log.node = m.metadata.get("node").cloned();
         if let Some(r) = m.metadata.get("recipe").filter(|r| !r.is_empty()) {
-            let recipe = RunRecipe::from_json(r)?;
+            let recipe = RunRecipe::from_json(r).map_err(|e| bad(path, e))?;
             log.time_scale = recipe.time_scale;
             log.recipe = Some(recipe);
         }
     }
+    let id = part_id(&s);
     if let Some(l) = s.loss {
         log.losses.push((path.to_path_buf(), l));
     }
-    Ok(())
+    Ok(id)
 }
 
 /// What `--recover` wrote.
@@ -343,16 +585,59 @@ pub struct Recovered {
     pub output: PathBuf,
     pub messages: u64,
     pub loss: Option<Loss>,
+    /// Damaged records left out (each error, with its offset).
+    pub skipped: Vec<String>,
 }
 
-/// Writes everything readable in `input` into `output`, finished (summary, footer).
-pub fn recover(input: &Path, output: &Path) -> Result<Recovered, ReplayError> {
+/// Writes everything readable in `input` into `output`, finished (summary, footer): into an
+/// exclusively created temporary file beside `output`, renamed into place when complete (an
+/// existing `output` only with [`Replace::Allowed`]).
+pub fn recover(input: &Path, output: &Path, replace: Replace) -> Result<Recovered, ReplayError> {
     let buf = super::read_bytes(input)?;
-    let s = scan(&buf, input)?;
-    let file = std::fs::File::create(output).map_err(|source| ReplayError::Io {
+    let (s, skipped) = scan_salvage(&buf, input)?;
+    for e in &skipped {
+        tracing::warn!(error = %e, "recover: skipped a damaged record");
+    }
+    let io_err = |source| ReplayError::Io {
         path: output.to_path_buf(),
         source,
-    })?;
+    };
+    if replace == Replace::Never && std::fs::symlink_metadata(output).is_ok() {
+        return Err(crate::fsio::FsError::Exists {
+            path: output.to_path_buf(),
+        }
+        .into());
+    }
+    let dir = match output.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".benthic-")
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(io_err)?;
+    let n = write_recovered(&s, tmp.as_file_mut(), output)?;
+    tmp.as_file().sync_all().map_err(io_err)?;
+    let persisted = match replace {
+        Replace::Allowed => tmp.persist(output).map(drop),
+        Replace::Never => tmp.persist_noclobber(output).map(drop),
+    };
+    persisted.map_err(|e| io_err(e.error))?;
+    Ok(Recovered {
+        input: input.to_path_buf(),
+        output: output.to_path_buf(),
+        messages: n,
+        loss: s.loss,
+        skipped,
+    })
+}
+
+fn write_recovered(
+    s: &Scan<'_>,
+    file: &mut std::fs::File,
+    output: &Path,
+) -> Result<u64, ReplayError> {
     let opts = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .profile("")
@@ -393,10 +678,5 @@ pub fn recover(input: &Path, output: &Path) -> Result<Recovered, ReplayError> {
         n += 1;
     }
     w.finish().map_err(|e| bad(output, e))?;
-    Ok(Recovered {
-        input: input.to_path_buf(),
-        output: output.to_path_buf(),
-        messages: n,
-        loss: s.loss,
-    })
+    Ok(n)
 }

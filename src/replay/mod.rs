@@ -41,6 +41,8 @@ pub enum ReplayError {
     Recipe(#[from] crate::record::recipe::RecipeError),
     #[error("{0}")]
     Usage(String),
+    #[error(transparent)]
+    File(#[from] crate::fsio::FsError),
 }
 
 /// The log formats `benthic replay` reads.
@@ -137,11 +139,13 @@ pub fn detect(path: &Path, head: &[u8]) -> Result<Format, ReplayError> {
     })
 }
 
+/// One recording part, whole (a regular file within [`crate::fsio::limit::RECORDING_BYTES`]).
 pub fn read_bytes(path: &Path) -> Result<Vec<u8>, ReplayError> {
-    std::fs::read(path).map_err(|source| ReplayError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    Ok(crate::fsio::read_bytes(
+        path,
+        "recording",
+        crate::fsio::limit::RECORDING_BYTES,
+    )?)
 }
 
 /// The rotated parts that follow `first` (`a.mcap` → `a-0001.mcap`, `a-0002.mcap`, …).

@@ -17,7 +17,7 @@
 //! radius·|angle|). Blank lines and `#` lines are ignored; no quoting. A CSV route carries no
 //! start pose: the caller supplies it.
 
-use super::path::{Path, RouteError, Segment};
+use super::path::{MAX_ROUTE_M, Path, RouteError, Segment};
 use crate::model::Pose;
 use serde::Deserialize;
 use thiserror::Error;
@@ -148,6 +148,13 @@ impl LawnmowerConfig {
             lanes,
             lanes < MAX_LANES as f64,
             format!("< {MAX_LANES} lanes"),
+        )?;
+        let total_m = (lanes.floor() + 1.0) * self.width_m;
+        check(
+            "width_m x lanes",
+            total_m,
+            total_m <= MAX_ROUTE_M,
+            format!("<= {MAX_ROUTE_M} m of lanes in all"),
         )
     }
 

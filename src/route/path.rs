@@ -4,6 +4,12 @@ use crate::model::{Pose, VehicleParams, WheelSpeeds};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+/// Most segments a route may have (a lawnmower of 25 000 lanes).
+pub const MAX_SEGMENTS: usize = 100_000;
+/// Longest route: 4.6 days at 0.5 m/s, as many cycles as a mission may have at 0.1 s
+/// (`scenario::MAX_CYCLES`); planning and sampling work grows with the length.
+pub const MAX_ROUTE_M: f64 = 200_000.0;
+
 /// Errors from building a route or its reference.
 #[derive(Debug, Error, PartialEq)]
 pub enum RouteError {
@@ -16,6 +22,10 @@ pub enum RouteError {
     },
     #[error("route has no segments")]
     Empty,
+    #[error("route has {segments} segments; allowed at most {max}", max = MAX_SEGMENTS)]
+    TooManySegments { segments: usize },
+    #[error("route is {length_m} m long; allowed at most {max} m", max = MAX_ROUTE_M)]
+    TooLong { length_m: f64 },
     #[error("reference {field} = {value} is out of range; allowed {allowed}")]
     BadReference {
         field: &'static str,
@@ -97,6 +107,11 @@ impl Path {
         if segments.is_empty() {
             return Err(RouteError::Empty);
         }
+        if segments.len() > MAX_SEGMENTS {
+            return Err(RouteError::TooManySegments {
+                segments: segments.len(),
+            });
+        }
         if !start.is_finite() {
             return Err(RouteError::BadReference {
                 field: "start",
@@ -150,6 +165,9 @@ impl Path {
         }
         cumulative_m.push(s);
         knots.push(p);
+        if s > MAX_ROUTE_M {
+            return Err(RouteError::TooLong { length_m: s });
+        }
         Ok(Self {
             start,
             segments,

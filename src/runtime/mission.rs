@@ -13,7 +13,7 @@ use crate::model::{Pose, WheelSpeeds};
 use crate::route::path::Reference;
 use crate::route::replan::Replanner;
 use crate::safety::SafetyConfig;
-use crate::scenario::{Scenario, ScenarioError};
+use crate::scenario::{MAX_CYCLES, Scenario, ScenarioError};
 use crate::supervisor::{ControllerChoice, Supervisor, SupervisorConfig, SupervisorError};
 use serde::Serialize;
 use std::time::Duration;
@@ -49,8 +49,17 @@ pub enum MissionError {
     Supervisor(#[from] SupervisorError),
     #[error("period = {value_s} s is out of range; allowed 0.01..=10 s")]
     Period { value_s: f64 },
-    #[error("time_scale = {value} is out of range; allowed 0.01..=1000")]
+    #[error("time_scale = {value:?} is out of range; allowed 0.01..=1000")]
     TimeScale { value: f64 },
+    #[error(
+        "the scenario's {duration_s} s at a period of {period_s} s is {cycles} cycles; allowed 1..={max} (a longer period or a shorter scenario)",
+        max = MAX_CYCLES
+    )]
+    Cycles {
+        cycles: f64,
+        period_s: f64,
+        duration_s: f64,
+    },
     #[error("re-planning: {0}")]
     Replan(String),
 }
@@ -86,7 +95,15 @@ impl Mission {
                 return Err(MissionError::Period { value_s });
             }
             let duration_s = scenario.period_s() * scenario.cycles as f64;
-            scenario.cycles = ((duration_s / value_s).round() as usize).max(1);
+            let cycles = (duration_s / value_s).round().max(1.0);
+            if cycles.is_nan() || cycles > MAX_CYCLES as f64 {
+                return Err(MissionError::Cycles {
+                    cycles,
+                    period_s: value_s,
+                    duration_s,
+                });
+            }
+            scenario.cycles = cycles as usize;
             scenario.period = p;
         }
         let reference = scenario.reference()?;

@@ -416,7 +416,10 @@ fn bad_logs_fail_with_file_and_line_and_write_nothing() {
         }
     }
     let msg = fails(Path::new("no/such/log.csv"), &[]);
-    assert!(msg.contains("cannot read no/such/log.csv"), "{msg}");
+    assert!(
+        msg.contains("cannot read chassis-test log no/such/log.csv: No such file"),
+        "{msg}"
+    );
     let msg = fails(&data("chassis-small.csv"), &["--date", "2025-13-01"]);
     assert!(msg.contains("date = \"2025-13-01\" is invalid"), "{msg}");
 }

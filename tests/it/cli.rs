@@ -97,7 +97,7 @@ fn bad_scenario_file_names_file_field_and_range() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("bad.toml") && err.contains("cycles") && err.contains("1..=10000000"),
+        err.contains("bad.toml") && err.contains("cycles") && err.contains("1..=4000000"),
         "{err}"
     );
 }

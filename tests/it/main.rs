@@ -1,8 +1,10 @@
 //! The one integration-test binary (ripgrep style): closed-loop behaviour and the CLI.
+mod bad_input;
 mod calibrate;
 mod cli;
 mod closed_loop;
 mod config;
+mod damaged;
 mod disturbance;
 mod fuzz;
 #[path = "../common/python.rs"]

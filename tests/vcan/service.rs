@@ -333,8 +333,7 @@ fn stopping_follows_the_zero_setpoint_on_sigterm() {
             let last = sniff
                 .frames()
                 .into_iter()
-                .filter(|s| s.frame.id == sp)
-                .last()
+                .rfind(|s| s.frame.id == sp)
                 .expect("setpoints");
             let setpoint = setpoint_of(&last.frame).expect("decodes");
             assert!(is_zero(&setpoint) && !setpoint.enable, "{setpoint:?}");

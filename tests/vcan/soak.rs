@@ -84,12 +84,12 @@ fn soak(py: Option<&str>) {
     let mut last_fault = Instant::now();
     while std::fs::metadata(format!("/proc/{pid}/status")).is_ok() && t0.elapsed() < wall_limit {
         let el = t0.elapsed().as_secs_f64();
-        if el >= 10.0 && samples.last().is_none_or(|s| el - s.0 >= 5.0) {
-            if let Ok(s) = std::fs::read_to_string(format!("/proc/{pid}/status"))
-                && !s.contains("State:\tZ")
-            {
-                samples.push((el, rss_kib(pid)));
-            }
+        if el >= 10.0
+            && samples.last().is_none_or(|s| el - s.0 >= 5.0)
+            && let Ok(s) = std::fs::read_to_string(format!("/proc/{pid}/status"))
+            && !s.contains("State:\tZ")
+        {
+            samples.push((el, rss_kib(pid)));
         }
         // Every 15 s wall (240 s of mission): alternately a 1 s flood at 10k frames/s and a
         // 50 ms interface bounce.
@@ -183,7 +183,7 @@ fn soak(py: Option<&str>) {
     // The MCAP: finished (summary), readable to the end, one tick message per tick.
     if let Some(py) = py {
         let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/mcap_check.py");
-        let out = std::process::Command::new(&py)
+        let out = std::process::Command::new(py)
             .args([script, &mcap.display().to_string()])
             .output()
             .unwrap_or_else(|e| panic!("cannot run BENTHIC_PYTHON={py}: {e}"));

@@ -334,8 +334,9 @@ impl Terrain {
         if nx.saturating_mul(ny) > super::MAX_CELLS {
             return Err(bad("ncols x nrows", nx as f64 * ny as f64, "<= 5e7"));
         }
-        let mut z = vec![f64::NAN; nx * ny];
-        let mut filled = vec![false; nx * ny];
+        // Node indices of the points, sorted: duplicates and the first missing node are found
+        // without allocating the lattice, so a sparse file spanning a huge one costs nothing.
+        let mut keyed: Vec<(usize, usize, f64, f64, f64)> = Vec::with_capacity(pts.len());
         for &(ln, x, y, v) in &pts {
             let (c, r_south) = (((x - x0) / dx).round(), ((y - y0) / dx).round());
             let off = (x - (x0 + c * dx))
@@ -350,15 +351,21 @@ impl Terrain {
                     format!("point ({x}, {y}) is off the grid of spacing {dx}"),
                 ));
             }
-            let k = (ny - 1 - r_south as usize) * nx + c as usize;
-            if filled[k] {
-                return Err(syntax(origin, ln, 1, format!("duplicate point ({x}, {y})")));
-            }
-            filled[k] = true;
-            z[k] = v;
+            keyed.push(((ny - 1 - r_south as usize) * nx + c as usize, ln, x, y, v));
         }
-        if let Some(k) = filled.iter().position(|f| !f) {
-            let (r, c) = (k / nx, k % nx);
+        // Stable: of two points on one node, the later line is the duplicate.
+        keyed.sort_by_key(|e| e.0);
+        if let Some(w) = keyed.windows(2).find(|w| w[0].0 == w[1].0) {
+            let (_, ln, x, y, _) = w[1];
+            return Err(syntax(origin, ln, 1, format!("duplicate point ({x}, {y})")));
+        }
+        let missing = keyed
+            .iter()
+            .enumerate()
+            .find(|(i, e)| e.0 != *i)
+            .map_or(keyed.len(), |(i, _)| i);
+        if missing < nx * ny {
+            let (r, c) = (missing / nx, missing % nx);
             let e = TerrainError::MissingPoint {
                 origin: origin.to_string(),
                 x_m: x0 + c as f64 * dx,
@@ -367,6 +374,7 @@ impl Terrain {
             tracing::warn!(%e, "rejected terrain CSV");
             return Err(e);
         }
+        let z: Vec<f64> = keyed.iter().map(|e| e.4).collect();
         Terrain::new(nx, ny, dx, x0 - dx / 2.0, y0 - dx / 2.0, z)
             .map_err(|e| with_origin(e, origin))
     }
@@ -446,7 +454,13 @@ fn common_step(xs: &[f64], ys: &[f64]) -> Option<f64> {
 fn lattice(values: &[f64], step: f64) -> Option<(f64, usize, f64)> {
     let v = distinct(values);
     let (lo, hi) = (*v.first()?, *v.last()?);
-    let n = ((hi - lo) / step).round() as usize + 1;
+    let span = ((hi - lo) / step).round();
+    // More nodes than any grid may have is refused by the caller's cell check.
+    let n = if span.is_finite() && span < super::MAX_CELLS as f64 {
+        span as usize + 1
+    } else {
+        super::MAX_CELLS + 1
+    };
     if n < 2 {
         return None;
     }
