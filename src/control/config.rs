@@ -58,7 +58,7 @@ impl QpForm {
 }
 
 /// Tuning of the LTV-MPC. The paper gives no Q, R, Np, Nc or ρ; the defaults are the
-/// values of the Python peers (`/work/shared/peers`) so that results compare side by side.
+/// values of the Python peer baselines (`scripts/peers.sh`) so that results compare side by side.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct MpcConfig {
