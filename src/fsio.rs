@@ -74,16 +74,23 @@ fn kind_of(t: std::fs::FileType) -> &'static str {
     }
 }
 
+fn read_error<'p>(
+    path: &'p Path,
+    what: &'static str,
+) -> impl Fn(std::io::Error) -> FsError + Copy + 'p {
+    move |error| FsError::Read {
+        what,
+        path: path.to_path_buf(),
+        error,
+    }
+}
+
 /// Opens `path` for reading if it is a regular file (symlinks followed), with its metadata.
 fn open_regular(
     path: &Path,
     what: &'static str,
 ) -> Result<(std::fs::File, std::fs::Metadata), FsError> {
-    let read_err = |error| FsError::Read {
-        what,
-        path: path.to_path_buf(),
-        error,
-    };
+    let read_err = read_error(path, what);
     let not_regular = |meta: &std::fs::Metadata| FsError::NotRegular {
         what,
         path: path.to_path_buf(),
@@ -119,11 +126,7 @@ pub fn read_bytes(path: &Path, what: &'static str, limit: u64) -> Result<Vec<u8>
     // A file growing while it is read stops at the cap, plus one byte to notice.
     file.take(limit.saturating_add(1))
         .read_to_end(&mut buf)
-        .map_err(|error| FsError::Read {
-            what,
-            path: path.to_path_buf(),
-            error,
-        })?;
+        .map_err(read_error(path, what))?;
     if buf.len() as u64 > limit {
         return Err(too_large(buf.len() as u64));
     }
@@ -136,11 +139,7 @@ pub fn read_head(path: &Path, what: &'static str, n: u64) -> Result<Vec<u8>, FsE
     let mut buf = Vec::new();
     file.take(n)
         .read_to_end(&mut buf)
-        .map_err(|error| FsError::Read {
-            what,
-            path: path.to_path_buf(),
-            error,
-        })?;
+        .map_err(read_error(path, what))?;
     Ok(buf)
 }
 
