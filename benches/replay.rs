@@ -99,6 +99,46 @@ fn replay_once(path: &Path) -> (f64, u64) {
     (s.duration_s, s.ticks)
 }
 
+/// Messages in a recording by benthic's own reader (`replay`'s path: CRCs verified, chunks
+/// decompressed, message bodies sliced, nothing else done with them).
+fn hand_reader_messages(buf: &[u8], path: &Path) -> u64 {
+    let mut n = 0u64;
+    mcap_log::scan_with(buf, path, &mut |_, _| {
+        n += 1;
+        Ok(())
+    })
+    .expect("scan");
+    n
+}
+
+/// The same by the `mcap` crate's sans-I/O linear reader with every CRC checked: the
+/// alternative issue 15 asks to compare against.
+fn crate_reader_messages(buf: &[u8]) -> u64 {
+    use mcap::sans_io::linear_reader::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let opts = LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true);
+    let mut r = LinearReader::new_with_options(opts);
+    let (mut pos, mut n) = (0usize, 0u64);
+    while let Some(ev) = r.next_event() {
+        match ev.expect("valid MCAP") {
+            LinearReadEvent::ReadRequest(need) => {
+                let take = need.min(buf.len() - pos);
+                r.insert(take).copy_from_slice(&buf[pos..pos + take]);
+                r.notify_read(take);
+                pos += take;
+            }
+            LinearReadEvent::Record { opcode, .. } => {
+                if opcode == mcap::records::op::MESSAGE {
+                    n += 1;
+                }
+            }
+        }
+    }
+    n
+}
+
 fn bench(c: &mut Criterion) {
     let dir = tempfile::tempdir().expect("dir");
     let path = record(dir.path());
@@ -110,6 +150,14 @@ fn bench(c: &mut Criterion) {
         log.events.len()
     );
     drop(log);
+    let buf = std::fs::read(&path).expect("read");
+    let (hand, krate) = (hand_reader_messages(&buf, &path), crate_reader_messages(&buf));
+    assert_eq!(hand, krate, "both readers see every message");
+    let mut g = c.benchmark_group("mcap_read_with_crcs");
+    g.sample_size(10);
+    g.bench_function("hand_reader", |b| b.iter(|| hand_reader_messages(&buf, &path)));
+    g.bench_function("mcap_crate_sans_io", |b| b.iter(|| crate_reader_messages(&buf)));
+    g.finish();
     let t = Instant::now();
     let (log_s, ticks) = replay_once(&path);
     let wall = t.elapsed().as_secs_f64();

@@ -6,6 +6,7 @@
 //! cancel-safe (the re-open deadline is stored, not slept), so a control loop can `select!` it
 //! against its tick timer.
 
+use crate::io::candump::LogFrame;
 use crate::io::frame::RawFrame;
 use crate::io::socket::{BusEvent, BusOpener, CanBus, ErrorFrame, is_link_down, is_tx_overflow};
 use serde::Serialize;
@@ -61,11 +62,46 @@ pub enum LinkEvent {
         kernel_time: Option<SystemTime>,
     },
     Error(ErrorFrame),
-    Foreign,
+    /// A frame outside the contract (29-bit id, remote frame), as it was on the bus.
+    Foreign(LogFrame),
     /// The bus was (re-)opened.
     Up,
     /// The bus failed; a re-open is scheduled.
     Down,
+}
+
+/// What became of a frame handed to [`Link::send`] (recorded with it: a recording shows what
+/// reached the bus, not what the core wished to send).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TxOutcome {
+    /// Handed to the kernel.
+    Sent,
+    /// Waiting in the bounded queue for the socket's buffer (dropped if the link goes down
+    /// first: counted in `tx_dropped_link_down`).
+    Queued,
+    /// Not sent: the link is down.
+    DroppedLinkDown,
+    /// Not sent: the kernel's transmit queue is full (ENOBUFS).
+    DroppedNoBuffer,
+    /// Not sent: another send error.
+    Failed,
+}
+
+impl TxOutcome {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Sent => "sent",
+            Self::Queued => "queued",
+            Self::DroppedLinkDown => "dropped_link_down",
+            Self::DroppedNoBuffer => "dropped_no_buffer",
+            Self::Failed => "failed",
+        }
+    }
+
+    /// Sent or on its way.
+    pub fn reaches_bus(self) -> bool {
+        matches!(self, Self::Sent | Self::Queued)
+    }
 }
 
 /// Counters of a [`Link`].
@@ -95,6 +131,8 @@ pub struct Link<O: BusOpener> {
     backoff: Duration,
     txq: VecDeque<RawFrame>,
     bus_off: bool,
+    /// A send found the link down: [`Link::next`] reports [`LinkEvent::Down`] first.
+    down_unreported: bool,
     stats: LinkStats,
 }
 
@@ -114,6 +152,7 @@ impl<O: BusOpener> Link<O> {
             backoff: cfg.backoff_min,
             txq: VecDeque::with_capacity(cfg.tx_queue),
             bus_off: false,
+            down_unreported: false,
             stats: LinkStats::default(),
         }
     }
@@ -179,53 +218,66 @@ impl<O: BusOpener> Link<O> {
         self.backoff = (self.cfg.backoff_min * 2).min(self.cfg.backoff_max);
     }
 
-    fn enqueue(&mut self, f: RawFrame) {
+    fn enqueue(&mut self, f: RawFrame) -> TxOutcome {
         if self.txq.len() >= self.cfg.tx_queue.max(1) {
             self.txq.pop_front();
             self.stats.tx_dropped_queue_full += 1;
         }
         self.stats.tx_queued += 1;
         self.txq.push_back(f);
+        TxOutcome::Queued
     }
 
-    fn on_send_error(&mut self, e: io::Error) {
+    fn on_send_error(&mut self, e: io::Error) -> TxOutcome {
         if is_link_down(&e) {
             self.stats.tx_dropped_link_down += 1;
             self.go_down(&e);
+            TxOutcome::DroppedLinkDown
         } else if is_tx_overflow(&e) {
             self.stats.tx_dropped_no_buffer += 1;
             if self.stats.tx_dropped_no_buffer.is_power_of_two() {
                 tracing::warn!(error = %e, count = self.stats.tx_dropped_no_buffer, "CAN transmit queue full; frame dropped");
             }
+            TxOutcome::DroppedNoBuffer
         } else {
             self.stats.tx_errors += 1;
             if crate::ratelimit::power_of_two_due(self.stats.tx_errors) {
                 tracing::warn!(error = %e, count = self.stats.tx_errors, "CAN send failed; frame dropped");
             }
+            TxOutcome::Failed
         }
     }
 
     /// Sends without waiting: straight to the socket, or into the bounded queue when its
     /// buffer is full (or frames are already waiting), or dropped (and counted) when the link
     /// is down.
-    pub fn send(&mut self, f: RawFrame) {
+    pub fn send(&mut self, f: RawFrame) -> TxOutcome {
         let Some(bus) = &self.bus else {
             self.stats.tx_dropped_link_down += 1;
-            return;
+            return TxOutcome::DroppedLinkDown;
         };
         if !self.txq.is_empty() {
-            self.enqueue(f);
-            return;
+            return self.enqueue(f);
         }
         match bus.try_send(&f) {
-            Ok(()) => self.stats.tx_frames += 1,
+            Ok(()) => {
+                self.stats.tx_frames += 1;
+                TxOutcome::Sent
+            }
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => self.enqueue(f),
-            Err(e) => self.on_send_error(e),
+            Err(e) => {
+                let outcome = self.on_send_error(e);
+                self.down_unreported |= outcome == TxOutcome::DroppedLinkDown;
+                outcome
+            }
         }
     }
 
     /// Waits for the next event: a frame, an error frame, or the link going down or coming up.
     pub async fn next(&mut self) -> LinkEvent {
+        if std::mem::take(&mut self.down_unreported) {
+            return LinkEvent::Down;
+        }
         loop {
             let Some(bus) = &self.bus else {
                 tokio::time::sleep_until(self.reopen_at).await;
@@ -262,9 +314,9 @@ impl<O: BusOpener> Link<O> {
                     self.stats.rx_frames += 1;
                     return LinkEvent::Frame { frame, kernel_time };
                 }
-                Step::Rx(Ok(BusEvent::Foreign)) => {
+                Step::Rx(Ok(BusEvent::Foreign(f))) => {
                     self.stats.rx_foreign += 1;
-                    return LinkEvent::Foreign;
+                    return LinkEvent::Foreign(f);
                 }
                 Step::Rx(Ok(BusEvent::Error(ef))) => {
                     self.on_error_frame(ef);
@@ -327,6 +379,7 @@ impl<O: BusOpener> Link<O> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::io::candump::FrameKind;
     use crate::io::socket::{FakeOpener, err_class};
 
     fn frame(id: u16) -> RawFrame {
@@ -432,8 +485,15 @@ mod tests {
         })));
         link.next().await;
         assert!(!link.is_bus_off());
-        h.inject_event(Ok(BusEvent::Foreign));
-        assert_eq!(link.next().await, LinkEvent::Foreign);
+        let ext = LogFrame {
+            id: 0x18FF_0001,
+            extended: true,
+            kind: FrameKind::Data,
+            len: 1,
+            data: [7, 0, 0, 0, 0, 0, 0, 0],
+        };
+        h.inject_event(Ok(BusEvent::Foreign(ext)));
+        assert_eq!(link.next().await, LinkEvent::Foreign(ext));
         let st = link.stats();
         assert_eq!(
             (

@@ -14,6 +14,7 @@
 //! (read from `/sys/class/net/IFACE/flags`, no netlink needed), so a re-open loop waits for the
 //! interface instead of binding to a dead one.
 
+use crate::io::candump::{FrameKind, LogFrame};
 use crate::io::frame::RawFrame;
 use socketcan::{CanFrame, EmbeddedFrame, Id, SocketOptions, StandardId, tokio::CanSocket};
 use std::collections::VecDeque;
@@ -58,6 +59,17 @@ impl ErrorFrame {
     pub fn error_passive(&self) -> bool {
         self.class & err_class::CONTROLLER != 0 && self.controller & err_class::CTRL_PASSIVE != 0
     }
+
+    /// As the error frame a capture shows (`id` = the class bits, the controller byte at 1).
+    pub fn as_log_frame(&self) -> LogFrame {
+        LogFrame {
+            id: self.class,
+            extended: false,
+            kind: FrameKind::Error,
+            len: 8,
+            data: [0, self.controller, 0, 0, 0, 0, 0, 0],
+        }
+    }
 }
 
 /// One thing read from the bus.
@@ -69,8 +81,9 @@ pub enum BusEvent {
         kernel_time: Option<SystemTime>,
     },
     Error(ErrorFrame),
-    /// A frame benthic's contract cannot carry (29-bit id, remote frame): counted, ignored.
-    Foreign,
+    /// A frame benthic's contract cannot carry (29-bit id, remote frame): counted, recorded,
+    /// not fed to the core.
+    Foreign(LogFrame),
 }
 
 /// A CAN bus as the runtime uses it. Methods take `&self` so that a receive and a send can wait
@@ -98,18 +111,40 @@ pub fn to_can_frame(f: &RawFrame) -> Option<CanFrame> {
     CanFrame::new(id, f.payload())
 }
 
+fn foreign(id: u32, extended: bool, kind: FrameKind, payload: &[u8]) -> LogFrame {
+    let mut data = [0u8; 8];
+    let n = payload.len().min(8);
+    data[..n].copy_from_slice(&payload[..n]);
+    LogFrame {
+        id,
+        extended,
+        kind,
+        len: n as u8,
+        data,
+    }
+}
+
 /// A SocketCAN frame as a [`BusEvent`].
 pub fn from_can_frame(f: &CanFrame, kernel_time: Option<SystemTime>) -> BusEvent {
     match f {
         CanFrame::Data(d) => match d.id() {
-            Id::Standard(id) => {
-                RawFrame::new(id.as_raw(), d.data()).map_or(BusEvent::Foreign, |frame| {
-                    BusEvent::Frame { frame, kernel_time }
-                })
+            Id::Standard(id) => RawFrame::new(id.as_raw(), d.data()).map_or_else(
+                || BusEvent::Foreign(foreign(u32::from(id.as_raw()), false, FrameKind::Data, d.data())),
+                |frame| BusEvent::Frame { frame, kernel_time },
+            ),
+            Id::Extended(id) => {
+                BusEvent::Foreign(foreign(id.as_raw(), true, FrameKind::Data, d.data()))
             }
-            Id::Extended(_) => BusEvent::Foreign,
         },
-        CanFrame::Remote(_) => BusEvent::Foreign,
+        CanFrame::Remote(r) => {
+            let (id, extended) = match r.id() {
+                Id::Standard(id) => (u32::from(id.as_raw()), false),
+                Id::Extended(id) => (id.as_raw(), true),
+            };
+            let mut f = foreign(id, extended, FrameKind::Remote, &[]);
+            f.len = u8::try_from(r.dlc()).unwrap_or(8).min(8);
+            BusEvent::Foreign(f)
+        }
         CanFrame::Error(e) => BusEvent::Error(ErrorFrame {
             class: e.error_bits(),
             controller: e.data().get(1).copied().unwrap_or(0),
@@ -419,7 +454,13 @@ mod tests {
         );
         let ext = socketcan::ExtendedId::new(0x100).expect("valid");
         let cf = CanFrame::new(ext, &[0u8; 2]).expect("frame");
-        assert_eq!(from_can_frame(&cf, None), BusEvent::Foreign);
+        match from_can_frame(&cf, None) {
+            BusEvent::Foreign(f) => assert_eq!(
+                (f.id, f.extended, f.kind, f.len),
+                (0x100, true, FrameKind::Data, 2)
+            ),
+            other => panic!("expected a foreign frame, got {other:?}"),
+        }
         let e = socketcan::CanErrorFrame::new_error(err_class::BUS_OFF, &[0; 8]).expect("frame");
         match from_can_frame(&CanFrame::Error(e), None) {
             BusEvent::Error(ef) => assert!(ef.bus_off() && !ef.restarted()),

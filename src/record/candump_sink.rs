@@ -8,6 +8,7 @@ use super::{RecordError, RecordSummary, Recorder};
 use crate::io::candump::{LogFrame, LogLine};
 use crate::io::clock::Clock;
 use crate::io::frame::RawFrame;
+use crate::io::link::{LinkEvent, TxOutcome};
 use crate::runtime::core::Tick;
 use crate::supervisor::Supervisor;
 use std::fs::File;
@@ -70,11 +71,15 @@ impl CandumpRecorder {
     }
 
     fn line(&mut self, f: &RawFrame, at: Duration) {
+        self.log_frame(LogFrame::from_raw(f), at);
+    }
+
+    fn log_frame(&mut self, frame: LogFrame, at: Duration) {
         let Some(out) = self.out.as_mut() else { return };
         let line = LogLine {
             time: self.started_unix + at.div_f64(self.time_scale),
             iface: self.iface.clone(),
-            frame: LogFrame::from_raw(f),
+            frame,
             dir: None,
         };
         if let Err(e) = writeln!(out, "{line}") {
@@ -94,6 +99,23 @@ impl Recorder for CandumpRecorder {
     fn tx(&mut self, f: &RawFrame, at: Duration) {
         self.summary.frames_tx += 1;
         self.line(f, at);
+    }
+
+    /// A candump log holds what was on the bus: a dropped frame is counted, not written (the
+    /// MCAP recording keeps it, with its outcome).
+    fn tx_dropped(&mut self, _f: &RawFrame, _at: Duration, _outcome: TxOutcome) {
+        self.summary.frames_tx_dropped += 1;
+    }
+
+    /// Error frames and frames outside the contract are written as candump shows them; link
+    /// up/down are not bus traffic (they are in the MCAP log channel).
+    fn link(&mut self, at: Duration, event: &LinkEvent) {
+        self.summary.link_events += 1;
+        match event {
+            LinkEvent::Error(ef) => self.log_frame(ef.as_log_frame(), at),
+            LinkEvent::Foreign(f) => self.log_frame(*f, at),
+            LinkEvent::Up | LinkEvent::Down | LinkEvent::Frame { .. } => {}
+        }
     }
 
     fn tick(&mut self, now: Duration, _: &Tick, _: &Supervisor) {

@@ -3,7 +3,9 @@
 //! `foxglove.PosesInFrame`, `foxglove.SceneUpdate`, `foxglove.Log`) are used where one fits, with
 //! their field layout, so Foxglove Studio shows poses, the route and events without set-up.
 
+use crate::io::candump::{FrameKind, LogFrame};
 use crate::io::frame::RawFrame;
+use crate::io::link::TxOutcome;
 use crate::model::Pose;
 use serde::Serialize;
 use std::time::Duration;
@@ -16,7 +18,7 @@ pub struct ChannelSpec {
     pub json_schema: &'static str,
 }
 
-const CAN_FRAME: &str = r#"{"title":"benthic.CanFrame","type":"object","properties":{"id":{"type":"integer","minimum":0,"maximum":536870911},"extended":{"type":"boolean"},"kind":{"type":"string","enum":["data","remote","error"]},"len":{"type":"integer","minimum":0,"maximum":8},"data":{"type":"string","description":"payload, hex"}},"required":["id","extended","kind","len","data"]}"#;
+const CAN_FRAME: &str = r#"{"title":"benthic.CanFrame","type":"object","properties":{"id":{"type":"integer","minimum":0,"maximum":536870911},"extended":{"type":"boolean"},"kind":{"type":"string","enum":["data","remote","error"]},"len":{"type":"integer","minimum":0,"maximum":8},"data":{"type":"string","description":"payload, hex"},"outcome":{"type":"string","enum":["dropped_link_down","dropped_no_buffer","failed"],"description":"/can/tx only: the frame did not reach the bus, and why (absent: sent)"}},"required":["id","extended","kind","len","data"]}"#;
 const DECODED: &str = r#"{"title":"benthic.DecodedFrame","type":"object","properties":{"id":{"type":"integer"},"message":{"type":"string","description":"DBC message name"},"ok":{"type":"boolean"},"value":{"type":"object","description":"decoded signals (inputs, commands, setpoints, status)"},"error":{"type":"string"}},"required":["id","message","ok"]}"#;
 const TICK: &str = r#"{"title":"benthic.Tick","type":"object","properties":{"tick":{"type":"integer"},"cycle":{"type":"integer"},"mode":{"type":"string"},"stop_reason":{"type":["string","null"]},"setpoint_left_rad_s":{"type":"number"},"setpoint_right_rad_s":{"type":"number"},"nominal_left_rad_s":{"type":"number"},"nominal_right_rad_s":{"type":"number"},"drive_enabled":{"type":"boolean"},"faults":{"type":"integer"},"fault_names":{"type":"array","items":{"type":"string"}},"inputs":{"type":"integer"},"cross_track_m":{"type":["number","null"]},"along_track_m":{"type":["number","null"]}},"required":["tick","cycle","mode","setpoint_left_rad_s","setpoint_right_rad_s","drive_enabled","faults"]}"#;
 const ESTIMATE: &str = r#"{"title":"benthic.EstimatorState","type":"object","properties":{"x_m":{"type":"number"},"y_m":{"type":"number"},"heading_rad":{"type":"number"},"covariance":{"type":["array","null"],"description":"3x3 over (x, y, heading), row-major","items":{"type":"number"}},"sigma_x_m":{"type":["number","null"]},"sigma_y_m":{"type":["number","null"]},"sigma_heading_rad":{"type":["number","null"]}},"required":["x_m","y_m","heading_rad"]}"#;
@@ -204,21 +206,59 @@ pub struct CanFrameMsg {
     pub kind: &'static str,
     pub len: u8,
     pub data: String,
+    /// Set only on a sent frame that did not reach the bus ([`TxOutcome::as_str`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outcome: Option<&'static str>,
+}
+
+fn hex(payload: &[u8]) -> String {
+    let mut data = String::with_capacity(16);
+    for b in payload {
+        data.push_str(&format!("{b:02X}"));
+    }
+    data
 }
 
 impl From<&RawFrame> for CanFrameMsg {
     fn from(f: &RawFrame) -> Self {
-        let mut data = String::with_capacity(16);
-        for b in f.payload() {
-            data.push_str(&format!("{b:02X}"));
-        }
         Self {
             id: u32::from(f.id),
             extended: false,
             kind: "data",
             len: f.len.min(8),
-            data,
+            data: hex(f.payload()),
+            outcome: None,
         }
+    }
+}
+
+impl From<&LogFrame> for CanFrameMsg {
+    /// Any classic frame: 29-bit, remote (no data) and error frames (`id` = the error class).
+    fn from(f: &LogFrame) -> Self {
+        Self {
+            id: f.id,
+            extended: f.extended,
+            kind: match f.kind {
+                FrameKind::Data => "data",
+                FrameKind::Remote => "remote",
+                FrameKind::Error => "error",
+            },
+            len: f.len.min(8),
+            data: if f.kind == FrameKind::Remote {
+                String::new()
+            } else {
+                hex(f.payload())
+            },
+            outcome: None,
+        }
+    }
+}
+
+/// A dropped send as a `/can/tx` message.
+pub fn dropped_frame(f: &RawFrame, outcome: TxOutcome) -> CanFrameMsg {
+    CanFrameMsg {
+        outcome: Some(outcome.as_str()),
+        ..CanFrameMsg::from(f)
     }
 }
 

@@ -7,7 +7,9 @@
 //! Message times: `log_time` = `publish_time` = the runtime clock (ns since the run's start, the
 //! time the core was given). The wall-clock start is in the metadata (`started_unix_ns`).
 
-use super::channels::{self, ChannelSpec, Level, LogMsg};
+use super::channels::{self, CanFrameMsg, ChannelSpec, Level, LogMsg};
+use crate::io::candump::LogFrame;
+use crate::io::link::{LinkEvent, TxOutcome};
 use super::tick_msgs::{decoded_message, fault_names, frame_message, tick_messages};
 use super::{RecordError, RecordSummary, Recorder};
 use crate::io::clock::Clock;
@@ -400,6 +402,29 @@ impl Recorder for McapRecorder {
     fn tx(&mut self, f: &RawFrame, at: Duration) {
         self.summary.frames_tx += 1;
         self.write(channels::CAN_TX, at, &frame_message(f));
+    }
+
+    fn tx_dropped(&mut self, f: &RawFrame, at: Duration, outcome: TxOutcome) {
+        self.summary.frames_tx_dropped += 1;
+        let m = serde_json::to_vec(&channels::dropped_frame(f, outcome)).unwrap_or_default();
+        self.write(channels::CAN_TX, at, &m);
+    }
+
+    fn link(&mut self, at: Duration, event: &LinkEvent) {
+        self.summary.link_events += 1;
+        let frame = |f: &LogFrame| serde_json::to_vec(&CanFrameMsg::from(f)).unwrap_or_default();
+        match event {
+            LinkEvent::Up => self.event(at, Level::Info, "CAN link up"),
+            LinkEvent::Down => self.event(at, Level::Warning, "CAN link down; re-opening"),
+            LinkEvent::Error(ef) => {
+                self.write(channels::CAN_RX, at, &frame(&ef.as_log_frame()));
+                if ef.bus_off() {
+                    self.event(at, Level::Warning, "CAN bus-off");
+                }
+            }
+            LinkEvent::Foreign(f) => self.write(channels::CAN_RX, at, &frame(f)),
+            LinkEvent::Frame { .. } => {}
+        }
     }
 
     fn tick(&mut self, now: Duration, t: &Tick, sup: &Supervisor) {

@@ -12,6 +12,7 @@ pub mod recipe;
 mod tick_msgs;
 
 use crate::io::frame::RawFrame;
+use crate::io::link::{LinkEvent, TxOutcome};
 use crate::model::Pose;
 use crate::runtime::core::Tick;
 use crate::supervisor::Supervisor;
@@ -46,6 +47,10 @@ pub struct RecordSummary {
     pub messages: u64,
     pub frames_rx: u64,
     pub frames_tx: u64,
+    /// Frames the node sent that did not reach the bus (recorded with their outcome).
+    pub frames_tx_dropped: u64,
+    /// Link up/down, error frames and frames outside the contract.
+    pub link_events: u64,
     pub ticks: u64,
     pub flushes: u64,
     pub bytes: u64,
@@ -58,8 +63,13 @@ pub struct RecordSummary {
 pub trait Recorder {
     /// A frame handed to the node's core, at the time it was given.
     fn rx(&mut self, frame: &RawFrame, at: Duration);
-    /// A frame the node sent.
+    /// A frame the node sent (handed to the kernel or queued for it).
     fn tx(&mut self, frame: &RawFrame, at: Duration);
+    /// A frame the node tried to send that did not reach the bus, and why.
+    fn tx_dropped(&mut self, _frame: &RawFrame, _at: Duration, _outcome: TxOutcome) {}
+    /// What the link reported besides contract frames: up, down, an error frame, a frame
+    /// outside the contract ([`LinkEvent::Frame`] goes to [`Recorder::rx`]).
+    fn link(&mut self, _at: Duration, _event: &LinkEvent) {}
     /// One control tick at `now`, after `RuntimeCore::tick`.
     fn tick(&mut self, now: Duration, tick: &Tick, sup: &Supervisor);
     /// The truth model's pose (simulations only).
@@ -70,6 +80,16 @@ pub trait Recorder {
     fn poll(&mut self, _at: Duration) {}
     /// Flushes and closes the files (idempotent).
     fn finish(&mut self) -> Result<RecordSummary, RecordError>;
+}
+
+/// Records a frame handed to the link with what became of it: [`Recorder::tx`] when it reached
+/// the bus (or its queue), [`Recorder::tx_dropped`] when it did not.
+pub fn record_send(rec: &mut dyn Recorder, frame: &RawFrame, at: Duration, outcome: TxOutcome) {
+    if outcome.reaches_bus() {
+        rec.tx(frame, at);
+    } else {
+        rec.tx_dropped(frame, at, outcome);
+    }
 }
 
 /// Not recording.
@@ -96,6 +116,12 @@ impl Recorder for Tee {
     fn tx(&mut self, f: &RawFrame, at: Duration) {
         self.0.iter_mut().for_each(|r| r.tx(f, at));
     }
+    fn tx_dropped(&mut self, f: &RawFrame, at: Duration, o: TxOutcome) {
+        self.0.iter_mut().for_each(|r| r.tx_dropped(f, at, o));
+    }
+    fn link(&mut self, at: Duration, e: &LinkEvent) {
+        self.0.iter_mut().for_each(|r| r.link(at, e));
+    }
     fn tick(&mut self, now: Duration, t: &Tick, sup: &Supervisor) {
         self.0.iter_mut().for_each(|r| r.tick(now, t, sup));
     }
@@ -119,6 +145,8 @@ impl Recorder for Tee {
                     total.messages += s.messages;
                     total.frames_rx = total.frames_rx.max(s.frames_rx);
                     total.frames_tx = total.frames_tx.max(s.frames_tx);
+                    total.frames_tx_dropped = total.frames_tx_dropped.max(s.frames_tx_dropped);
+                    total.link_events = total.link_events.max(s.link_events);
                     total.ticks = total.ticks.max(s.ticks);
                     total.flushes += s.flushes;
                     total.bytes += s.bytes;

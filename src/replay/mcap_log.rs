@@ -474,9 +474,8 @@ pub fn read_run(first: &Path) -> Result<Log, ReplayError> {
         let mut part = empty_log(std::slice::from_ref(&path));
         let id = read_part(&mut part, &buf, &path)?;
         if !follows(&head, &id, i + 1) {
-            tracing::warn!(path = %path.display(), "a stale part of another run: not read");
-            eprintln!(
-                "benthic replay: {} is not part {} of this run (run {:?} part {:?}): not read, nor any part after it",
+            tracing::warn!(
+                "{} is not part {} of this run (run {:?} part {:?}): not read, nor any part after it",
                 path.display(),
                 i + 1,
                 id.run,

@@ -273,10 +273,18 @@ impl Service {
         now: Duration,
         rec: &mut dyn Recorder,
     ) {
-        link.send(core.stop_frame());
+        let outcome = link.send(core.stop_frame());
         // An event, not a /can/tx frame: replay compares /can/tx with the ticks it re-runs, and
         // the shutdown frame is not a tick's output.
-        rec.event(now, Level::Info, "shutdown: disabled zero setpoint sent");
+        let message = if outcome.reaches_bus() {
+            "shutdown: disabled zero setpoint sent".to_string()
+        } else {
+            format!(
+                "shutdown: disabled zero setpoint not sent ({})",
+                outcome.as_str()
+            )
+        };
+        rec.event(now, Level::Info, &message);
         // The recording is closed after the last frame and before STOPPING=1 (`finish` is
         // idempotent: the caller's own finish returns the same summary).
         if let Err(e) = rec.finish() {

@@ -6,7 +6,7 @@ use crate::io::frame::StatusMode;
 use crate::io::link::{Link, LinkEvent, LinkStats};
 use crate::io::socket::BusOpener;
 use crate::metrics::TrackingMetrics;
-use crate::record::{NoRecorder, Recorder};
+use crate::record::{NoRecorder, Recorder, record_send};
 use crate::runtime::clock::ScaledClock;
 use crate::runtime::stats::CodecCounts;
 use crate::runtime::supervise::EndCause;
@@ -80,8 +80,8 @@ pub async fn simulate_recorded<O: BusOpener>(
                 let now = clock.now();
                 sim.advance(now, &mut out);
                 for f in out.drain(..) {
-                    rec.tx(&f, now);
-                    link.send(f);
+                    let outcome = link.send(f);
+                    record_send(rec, &f, now, outcome);
                 }
                 substeps = (substeps + 1) % 10;
                 if substeps == 0 {
@@ -96,14 +96,16 @@ pub async fn simulate_recorded<O: BusOpener>(
                 }
             }
             ev = link.next() => {
+                let now = clock.now();
                 if let LinkEvent::Frame { frame, .. } = ev {
-                    let now = clock.now();
                     rec.rx(&frame, now);
                     sim.on_frame(&frame, now, &mut out);
                     for f in out.drain(..) {
-                        rec.tx(&f, now);
-                        link.send(f);
+                        let outcome = link.send(f);
+                        record_send(rec, &f, now, outcome);
                     }
+                } else {
+                    rec.link(now, &ev);
                 }
             }
         }

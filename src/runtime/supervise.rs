@@ -10,7 +10,7 @@
 use crate::io::clock::Clock;
 use crate::io::link::{Link, LinkConfig, LinkEvent, LinkStats};
 use crate::io::socket::BusOpener;
-use crate::record::{NoRecorder, Recorder};
+use crate::record::{NoRecorder, Recorder, record_send};
 use crate::runtime::clock::ScaledClock;
 use crate::runtime::core::{CoreStats, RuntimeCore};
 use crate::runtime::histogram::LatencyHistogram;
@@ -161,16 +161,14 @@ pub async fn supervise_with<O: BusOpener>(
                 link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev, rec));
                 let t = core.tick(now);
                 let stepped = Instant::now();
-                link.send(t.setpoint);
+                let setpoint_sent = link.send(t.setpoint);
                 let sent_at = clock.now();
                 let sent = Instant::now();
-                if let Some(s) = t.status {
-                    link.send(s);
-                }
+                let status_sent = t.status.map(|s| (s, link.send(s)));
                 rec.tick(now, &t, core.supervisor());
-                rec.tx(&t.setpoint, now);
-                if let Some(s) = &t.status {
-                    rec.tx(s, now);
+                record_send(rec, &t.setpoint, now, setpoint_sent);
+                if let Some((s, outcome)) = status_sent {
+                    record_send(rec, &s, now, outcome);
                 }
                 svc.after_tick(core, &t.out);
                 ticks += 1;
@@ -233,8 +231,12 @@ fn on_link_event(
             rec.rx(&frame, at);
             core.on_frame(&frame, at);
         }
-        LinkEvent::Up => tracing::info!("CAN link up"),
-        LinkEvent::Down | LinkEvent::Error(_) | LinkEvent::Foreign => {}
+        other => {
+            if other == LinkEvent::Up {
+                tracing::info!("CAN link up");
+            }
+            rec.link(clock.now(), &other);
+        }
     }
 }
 

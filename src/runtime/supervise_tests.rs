@@ -275,3 +275,90 @@ async fn interface_down_and_up_reconnects_and_tracking_resumes_on_command() {
         .count();
     assert!(resumed >= 15, "{resumed}");
 }
+
+/// What a recorder was told, in order.
+#[derive(Default)]
+struct Calls {
+    tx: Vec<(Duration, u16)>,
+    dropped: Vec<(Duration, u16, crate::io::link::TxOutcome)>,
+    link: Vec<(Duration, LinkEvent)>,
+}
+
+impl Recorder for Calls {
+    fn rx(&mut self, _: &crate::io::frame::RawFrame, _: Duration) {}
+    fn tx(&mut self, f: &crate::io::frame::RawFrame, at: Duration) {
+        self.tx.push((at, f.id));
+    }
+    fn tx_dropped(
+        &mut self,
+        f: &crate::io::frame::RawFrame,
+        at: Duration,
+        o: crate::io::link::TxOutcome,
+    ) {
+        self.dropped.push((at, f.id, o));
+    }
+    fn link(&mut self, at: Duration, e: &LinkEvent) {
+        self.link.push((at, *e));
+    }
+    fn tick(&mut self, _: Duration, _: &crate::runtime::core::Tick, _: &crate::supervisor::Supervisor) {}
+    fn finish(&mut self) -> Result<crate::record::RecordSummary, crate::record::RecordError> {
+        Ok(crate::record::RecordSummary::default())
+    }
+}
+
+#[tokio::test(flavor = "current_thread", start_paused = true)]
+async fn frames_sent_while_the_link_is_down_are_recorded_as_dropped_with_the_link_events() {
+    use crate::io::link::TxOutcome;
+    let m = mission(Some(Duration::from_millis(100)));
+    let mut c = core(&m);
+    let (opener, h) = FakeOpener::new();
+    let mut link = Link::new(opener, LinkConfig::default());
+    let clock = ScaledClock::new(1.0);
+    let cfg = RunConfig {
+        max_duration: Some(Duration::from_secs(4)),
+        ..RunConfig::default()
+    };
+    let secs = Duration::from_secs_f64;
+    let script = Script {
+        down: Some((secs(2.0), secs(2.5))),
+        commands: Vec::new(),
+        until: secs(4.0),
+    };
+    let sim = vehicle(m, VehicleConfig::default());
+    let mut rec = Calls::default();
+    let (s, _) = tokio::join!(
+        supervise_with(
+            &mut c,
+            &mut link,
+            &clock,
+            &cfg,
+            std::future::pending(),
+            &mut Service::none(),
+            &mut rec,
+        ),
+        drive(h, sim, clock, script)
+    );
+    let l = s.link;
+    // Every frame the loop handed to the link is recorded once, sent or dropped, and the
+    // dropped ones are exactly the link's count.
+    assert_eq!(
+        rec.dropped.len() as u64,
+        l.tx_dropped_link_down,
+        "{l:?}"
+    );
+    assert!(l.tx_dropped_link_down >= 4, "{l:?}");
+    assert_eq!(rec.tx.len() as u64, l.tx_frames + l.tx_queued, "{l:?}");
+    assert!(rec
+        .dropped
+        .iter()
+        .all(|(t, _, o)| *o == TxOutcome::DroppedLinkDown && *t >= secs(2.0) && *t <= secs(2.8)));
+    let downs: Vec<_> = rec.link.iter().filter(|(_, e)| *e == LinkEvent::Down).collect();
+    let ups: Vec<_> = rec.link.iter().filter(|(_, e)| *e == LinkEvent::Up).collect();
+    assert_eq!((downs.len(), ups.len()), (1, 1), "{:?}", rec.link);
+    assert!(downs[0].0 < ups[0].0);
+    // No frame recorded as sent while the link was down.
+    assert!(
+        !rec.tx.iter().any(|(t, _)| *t > downs[0].0 && *t < ups[0].0),
+        "a frame recorded as sent while the link was down"
+    );
+}

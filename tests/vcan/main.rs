@@ -162,8 +162,12 @@ fn closed_loop_case1_over_vcan_stays_in_the_corridor() {
             assert_eq!(r["stop_reason"], "route_complete");
             assert_eq!(v["cycles_compared"], 100, "{v}");
             assert_eq!(v["final_status_mode"], "Done");
+            // Measured over 10 runs (idle and loaded): max 0.428–0.465 m, RMS 0.286–0.293 m; the
+            // bounds leave room for timing jitter, not for a controller that got worse.
             let max = t["max_m"].as_f64().expect("max_m");
-            assert!(max <= 0.6, "max deviation {max} m > 0.6 m: {v}");
+            assert!(max <= 0.55, "max deviation {max} m > 0.55 m: {v}");
+            let rms = t["rms_m"].as_f64().expect("rms_m");
+            assert!(rms <= 0.33, "RMS deviation {rms} m > 0.33 m: {v}");
             assert_eq!(r["core"]["rejected"], 0);
             assert_eq!(r["inputs"]["solver_exhausted"], 0);
         },
