@@ -151,12 +151,19 @@ fn bench(c: &mut Criterion) {
     );
     drop(log);
     let buf = std::fs::read(&path).expect("read");
-    let (hand, krate) = (hand_reader_messages(&buf, &path), crate_reader_messages(&buf));
+    let (hand, krate) = (
+        hand_reader_messages(&buf, &path),
+        crate_reader_messages(&buf),
+    );
     assert_eq!(hand, krate, "both readers see every message");
     let mut g = c.benchmark_group("mcap_read_with_crcs");
     g.sample_size(10);
-    g.bench_function("hand_reader", |b| b.iter(|| hand_reader_messages(&buf, &path)));
-    g.bench_function("mcap_crate_sans_io", |b| b.iter(|| crate_reader_messages(&buf)));
+    g.bench_function("hand_reader", |b| {
+        b.iter(|| hand_reader_messages(&buf, &path))
+    });
+    g.bench_function("mcap_crate_sans_io", |b| {
+        b.iter(|| crate_reader_messages(&buf))
+    });
     g.finish();
     let t = Instant::now();
     let (log_s, ticks) = replay_once(&path);

@@ -129,7 +129,14 @@ pub fn from_can_frame(f: &CanFrame, kernel_time: Option<SystemTime>) -> BusEvent
     match f {
         CanFrame::Data(d) => match d.id() {
             Id::Standard(id) => RawFrame::new(id.as_raw(), d.data()).map_or_else(
-                || BusEvent::Foreign(foreign(u32::from(id.as_raw()), false, FrameKind::Data, d.data())),
+                || {
+                    BusEvent::Foreign(foreign(
+                        u32::from(id.as_raw()),
+                        false,
+                        FrameKind::Data,
+                        d.data(),
+                    ))
+                },
                 |frame| BusEvent::Frame { frame, kernel_time },
             ),
             Id::Extended(id) => {

@@ -8,13 +8,13 @@
 //! time the core was given). The wall-clock start is in the metadata (`started_unix_ns`).
 
 use super::channels::{self, CanFrameMsg, ChannelSpec, Level, LogMsg};
-use crate::io::candump::LogFrame;
-use crate::io::link::{LinkEvent, TxOutcome};
 use super::tick_msgs::{decoded_message, fault_names, frame_message, tick_messages};
 use super::{RecordError, RecordSummary, Recorder};
+use crate::io::candump::LogFrame;
 use crate::io::clock::Clock;
 use crate::io::dbc::Codec;
 use crate::io::frame::{FaultBits, RawFrame};
+use crate::io::link::{LinkEvent, TxOutcome};
 use crate::model::Pose;
 use crate::runtime::core::Tick;
 use crate::safety::Mode;

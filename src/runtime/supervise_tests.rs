@@ -300,7 +300,13 @@ impl Recorder for Calls {
     fn link(&mut self, at: Duration, e: &LinkEvent) {
         self.link.push((at, *e));
     }
-    fn tick(&mut self, _: Duration, _: &crate::runtime::core::Tick, _: &crate::supervisor::Supervisor) {}
+    fn tick(
+        &mut self,
+        _: Duration,
+        _: &crate::runtime::core::Tick,
+        _: &crate::supervisor::Supervisor,
+    ) {
+    }
     fn finish(&mut self) -> Result<crate::record::RecordSummary, crate::record::RecordError> {
         Ok(crate::record::RecordSummary::default())
     }
@@ -326,6 +332,7 @@ async fn frames_sent_while_the_link_is_down_are_recorded_as_dropped_with_the_lin
     };
     let sim = vehicle(m, VehicleConfig::default());
     let mut rec = Calls::default();
+    let mut svc = Service::none();
     let (s, _) = tokio::join!(
         supervise_with(
             &mut c,
@@ -333,7 +340,7 @@ async fn frames_sent_while_the_link_is_down_are_recorded_as_dropped_with_the_lin
             &clock,
             &cfg,
             std::future::pending(),
-            &mut Service::none(),
+            &mut svc,
             &mut rec,
         ),
         drive(h, sim, clock, script)
@@ -341,19 +348,27 @@ async fn frames_sent_while_the_link_is_down_are_recorded_as_dropped_with_the_lin
     let l = s.link;
     // Every frame the loop handed to the link is recorded once, sent or dropped, and the
     // dropped ones are exactly the link's count.
-    assert_eq!(
-        rec.dropped.len() as u64,
-        l.tx_dropped_link_down,
-        "{l:?}"
-    );
+    assert_eq!(rec.dropped.len() as u64, l.tx_dropped_link_down, "{l:?}");
     assert!(l.tx_dropped_link_down >= 4, "{l:?}");
-    assert_eq!(rec.tx.len() as u64, l.tx_frames + l.tx_queued, "{l:?}");
-    assert!(rec
-        .dropped
+    // The shutdown's disabled zero setpoint is sent but recorded as an event, not a tick's frame.
+    assert_eq!(rec.tx.len() as u64 + 1, l.tx_frames + l.tx_queued, "{l:?}");
+    assert!(
+        rec.dropped
+            .iter()
+            .all(|(t, _, o)| *o == TxOutcome::DroppedLinkDown
+                && *t >= secs(2.0)
+                && *t <= secs(2.8))
+    );
+    let downs: Vec<_> = rec
+        .link
         .iter()
-        .all(|(t, _, o)| *o == TxOutcome::DroppedLinkDown && *t >= secs(2.0) && *t <= secs(2.8)));
-    let downs: Vec<_> = rec.link.iter().filter(|(_, e)| *e == LinkEvent::Down).collect();
-    let ups: Vec<_> = rec.link.iter().filter(|(_, e)| *e == LinkEvent::Up).collect();
+        .filter(|(_, e)| *e == LinkEvent::Down)
+        .collect();
+    let ups: Vec<_> = rec
+        .link
+        .iter()
+        .filter(|(_, e)| *e == LinkEvent::Up)
+        .collect();
     assert_eq!((downs.len(), ups.len()), (1, 1), "{:?}", rec.link);
     assert!(downs[0].0 < ups[0].0);
     // No frame recorded as sent while the link was down.
