@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The whole test suite, as README.md states it, on a fresh machine: first the set-up the tests
 # need (scripts/setup-tests.sh: Debian packages, the python venv, the User-Mode-Linux guest),
-# then formatting, lints, every test target, the benches in smoke mode and the vcan suite.
+# then formatting, lints, every test target (the benches in smoke mode among them) and the vcan
+# suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 # shellcheck source=scripts/setup-tests.sh
@@ -11,9 +12,9 @@ cargo clippy --all-targets --release -- -D warnings
 # The vcan test binary is outside --all-targets (test = false), and naming it beside
 # --all-targets does not lint it either: a run of its own.
 cargo clippy --test vcan --release -- -D warnings
+# --all-targets runs each criterion bench once too (without `--bench` criterion runs every
+# benchmark a single time as a test: no timing, just a smoke run).
 cargo test --release --all-targets
-# Benchmarks compile and run once each (criterion's --test mode: no timing, just a smoke run).
-for b in control sim pipeline nmpc replay; do cargo bench --bench "$b" -- --test; done
 # Real kernel SocketCAN: natively where the host has vcan, in a user-mode-linux guest otherwise.
 # Last, and with nothing else compiling: its closed loops run on the real clock.
 scripts/vcan/test.sh

@@ -23,6 +23,17 @@ args=(--test-threads=1 --nocapture "$@")
 cargo test --release --test vcan --no-run
 log=$PWD/target/vcan-test.log
 
+# A build started beside the suite's host part (.ci/run builds the fuzz targets so) holds this
+# lock until it ends: the closed loops below run on the real clock and must not share the CPU
+# with a compile, so the suite waits for it.
+bg_lock=$PWD/target/background-build.lock
+if [ -e "$bg_lock" ] && ! flock -n "$bg_lock" true; then
+  echo "scripts/vcan/test.sh: waiting for the background build (target/background-build.lock) to end" >&2
+  w0=$(date +%s)
+  flock "$bg_lock" true
+  echo "scripts/vcan/test.sh: background build ended after $(($(date +%s) - w0)) s; starting the suite" >&2
+fi
+
 run_suite() {
   local rc
   set +e
