@@ -2,6 +2,7 @@
 //! shell (CAN codec and SocketCAN in `io`, the tokio runtime of `benthic run` and `vehicle-sim` in
 //! `runtime`).
 #![forbid(unsafe_code)]
+pub mod auth;
 pub mod calibrate;
 pub mod config;
 pub mod control;

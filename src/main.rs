@@ -25,6 +25,8 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::time::Duration;
 
+#[path = "cli/command.rs"]
+mod command_cli;
 #[path = "cli/record.rs"]
 mod record_cli;
 #[path = "cli/tools.rs"]
@@ -65,6 +67,11 @@ enum Command {
     /// Replay a recording (MCAP) or candump log through the supervisor core (--check compares
     /// every output), or play its inputs onto a CAN interface (--onto).
     Replay(record_cli::ReplayArgs),
+    /// Send an authenticated surface command (what the surface gateway runs; docs/security.md).
+    #[command(name = "command")]
+    Send(command_cli::CommandArgs),
+    /// Write a new surface-command key file, or roll the key over (--rollover).
+    Keygen(command_cli::KeygenArgs),
 }
 
 #[derive(clap::Args)]
@@ -74,6 +81,9 @@ struct CheckConfigArgs {
     /// Print the effective configuration as JSON instead of TOML.
     #[arg(long)]
     json: bool,
+    /// Check this key file too (the one the unit passes as the `command-key` credential).
+    #[arg(long)]
+    command_key: Option<PathBuf>,
 }
 
 /// Options `run` and `vehicle-sim` share (both must agree on the mission).
@@ -145,6 +155,15 @@ struct RunArgs {
     /// Also write every frame received and sent as a `candump -l` log.
     #[arg(long)]
     candump: Option<PathBuf>,
+    /// Surface-command key file (owner-only; `benthic keygen`). Default: the config's
+    /// [security] command_key, else the systemd credential `command-key`; without one only
+    /// EStop is honoured.
+    #[arg(long)]
+    command_key: Option<PathBuf>,
+    /// Directory of the persisted command freshness (default: [security] state_dir,
+    /// /var/lib/benthic).
+    #[arg(long)]
+    state_dir: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -190,9 +209,6 @@ struct SimArgs {
     /// Write CSV time series, summary.json and SVG plots here (with --chassis-test: the log file).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Replace existing files at --out (otherwise refused).
-    #[arg(long, requires = "out")]
-    force: bool,
     /// Print one JSON object instead of the table.
     #[arg(long)]
     json: bool,
@@ -242,11 +258,32 @@ fn run() -> Result<()> {
         Command::Replay(args) => {
             record_cli::replay_cmd(&args, &|| record_cli::replay_recipe(&args))
         }
+        Command::Send(args) => command_cli::command(&args),
+        Command::Keygen(args) => command_cli::keygen(&args),
     }
 }
 
 fn check_config(args: CheckConfigArgs) -> Result<()> {
     let cfg = DeployConfig::load(&args.file, &Overrides::default())?;
+    // The key is checked here too (owner-only, well-formed), by the same loader `run` uses.
+    match args.command_key.clone().or_else(|| command_key_path(&cfg)) {
+        Some(p) => {
+            let ring = benthic::auth::load_key_ring(&p)
+                .with_context(|| format!("{}: security.command_key", args.file.display()))?;
+            eprintln!(
+                "command key {}: current {}{}",
+                p.display(),
+                ring.current.id(),
+                ring.previous.as_ref().map_or(String::new(), |k| format!(
+                    ", previous {} (rollover)",
+                    k.id()
+                ))
+            );
+        }
+        None => eprintln!(
+            "no command key: `run` will honour only EStop and refuse every other surface command"
+        ),
+    }
     let eff = Effective::of(&cfg);
     if args.json {
         println!("{}", eff.to_json()?);
@@ -278,7 +315,7 @@ fn chassis(args: SimArgs) -> Result<()> {
     fsio::write_atomic(
         out,
         to_csv(&rows).as_bytes(),
-        Replace::from_force(args.force),
+        Replace::from_force(args.record.force),
     )?;
     println!(
         "wrote chassis test of scenario {} (seed {}, {} set speeds, {} s holds): {} rows to {}",
@@ -376,6 +413,8 @@ fn run_overrides(args: &RunArgs) -> Result<Overrides> {
         safety,
         auto_start: args.auto_start,
         link_timeout_s: args.link_timeout_s,
+        command_key: args.command_key.clone(),
+        state_dir: args.state_dir.clone(),
     };
     let cwd = std::env::current_dir().context("cannot read the working directory")?;
     Ok(flags.overrides(&cwd)?)
@@ -476,7 +515,11 @@ fn run_on_can(args: RunArgs) -> Result<()> {
     let reload = args.config.clone().map(|p| (p, overrides.clone()));
     let service = Service::systemd(&cfg, reload, a.time_scale, hang_after);
     let codec = cfg.codec()?;
-    let recipe = deploy_recipe(&cfg, args.config.as_deref(), a.time_scale)?;
+    let auth = command_auth(&cfg)?;
+    let mut recipe = deploy_recipe(&cfg, args.config.as_deref(), a.time_scale)?;
+    recipe.command_auth = auth
+        .as_ref()
+        .map(|a| benthic::record::recipe::RecipeAuth::of(&a.verifier));
     let mut tee = record_cli::recorders(
         &a.record,
         args.candump
@@ -497,6 +540,7 @@ fn run_on_can(args: RunArgs) -> Result<()> {
             time_scale: a.time_scale,
             run,
             faults: fault_specs(&args.faults, true)?,
+            command_auth: auth,
         },
         codec,
         service,
@@ -505,6 +549,34 @@ fn run_on_can(args: RunArgs) -> Result<()> {
     let v = record_cli::with_record(serde_json::to_value(&summary)?, &mut tee)?;
     println!("{v}");
     Ok(())
+}
+
+/// The key file `run` uses: the config's (or --command-key), else the systemd credential
+/// `command-key` when the unit passes one (`LoadCredential=command-key:…`).
+fn command_key_path(cfg: &DeployConfig) -> Option<PathBuf> {
+    cfg.security
+        .command_key
+        .as_ref()
+        .map(PathBuf::from)
+        .or_else(|| {
+            let dir = std::env::var_os("CREDENTIALS_DIRECTORY")?;
+            let p = PathBuf::from(dir).join("command-key");
+            p.exists().then_some(p)
+        })
+}
+
+/// The key ring and the verifier built from the persisted freshness (`None` without a key).
+fn command_auth(cfg: &DeployConfig) -> Result<Option<benthic::runtime::freshness::OpenedAuth>> {
+    use benthic::runtime::freshness::{CommandAuth, FreshnessKeeper};
+    let Some(path) = command_key_path(cfg) else {
+        return Ok(None);
+    };
+    let ring = benthic::auth::load_key_ring(&path)?;
+    let state_path = PathBuf::from(&cfg.security.state_dir).join(benthic::auth::RECEIVER_FILE);
+    Ok(Some(FreshnessKeeper::open(CommandAuth {
+        ring,
+        state_path,
+    })?))
 }
 
 fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
@@ -596,7 +668,12 @@ fn sim(args: SimArgs) -> Result<()> {
         print!("{}", report::table(&scenario.name, &runs));
     }
     if let Some(dir) = &args.out {
-        report::write_outputs(dir, &scenario.name, &runs, Replace::from_force(args.force))?;
+        report::write_outputs(
+            dir,
+            &scenario.name,
+            &runs,
+            Replace::from_force(args.record.force),
+        )?;
         if !args.json {
             println!("wrote CSV, summary.json and SVG plots to {}", dir.display());
         }

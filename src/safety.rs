@@ -184,8 +184,6 @@ pub struct SafetyConfig {
     pub command_max_age_s: f64,
     /// Control periods over which a fast stop reaches zero (1 or 2).
     pub fast_stop_ticks: u32,
-    /// Rolling-counter step accepted on surface commands (1 = no lost frame tolerated).
-    pub counter_max_delta: u8,
     /// Setpoint acknowledgement: while driving, a measured wheel speed (track encoder) this far
     /// from the commanded setpoint ...
     pub drive_ack_tolerance_rad_s: f64,
@@ -204,7 +202,6 @@ impl Default for SafetyConfig {
             link_timeout_s: 300.0,
             command_max_age_s: 2.0,
             fast_stop_ticks: 2,
-            counter_max_delta: 2,
             drive_ack_tolerance_rad_s: 2.0,
             drive_ack_timeout_s: 1.0,
         }
@@ -277,13 +274,6 @@ impl SafetyConfig {
             1.0,
             2.0,
             "1..=2",
-        )?;
-        check(
-            "safety.counter_max_delta",
-            f64::from(self.counter_max_delta),
-            1.0,
-            7.0,
-            "1..=7",
         )?;
         check(
             "safety.drive_ack_tolerance_rad_s",

@@ -132,6 +132,8 @@ pub struct Supervisor {
     watch: Watchdogs,
     ack: ack::DriveAck,
     gate: CommandGate,
+    /// An undecodable EStop arrived since the last tick.
+    pending_estop: bool,
     /// Cycles at which route segments end (for "finish the segment, then hold").
     segment_ends: Vec<usize>,
     link_hold_at: Option<usize>,
@@ -141,7 +143,6 @@ pub struct Supervisor {
     replan: Option<OnlineReplan>,
     /// The safety settings a reload may not change (see `service.rs`).
     safety_start: crate::safety::StartPolicy,
-    counter_max_delta: u8,
 }
 
 /// Online re-planning state: the re-planner and what re-sampling its route needs.
@@ -186,13 +187,13 @@ impl Supervisor {
             watch: Watchdogs::new(&SafetyConfig::unattended()),
             ack: ack::DriveAck::new(&SafetyConfig::unattended()),
             gate: CommandGate::new(&SafetyConfig::unattended()),
+            pending_estop: false,
             segment_ends: Vec::new(),
             link_hold_at: None,
             fast_step: None,
             fast_stop_ticks: SafetyConfig::unattended().fast_stop_ticks,
             replan: None,
             safety_start: SafetyConfig::unattended().start,
-            counter_max_delta: SafetyConfig::unattended().counter_max_delta,
         })
     }
 
@@ -274,11 +275,29 @@ impl Supervisor {
         self.modes = ModeMachine::new(cfg.start);
         self.watch = Watchdogs::new(cfg);
         self.ack = ack::DriveAck::new(cfg);
-        self.gate = CommandGate::new(cfg);
+        self.gate.set_max_age(cfg);
         self.fast_stop_ticks = cfg.fast_stop_ticks;
         self.safety_start = cfg.start;
-        self.counter_max_delta = cfg.counter_max_delta;
         Ok(self)
+    }
+
+    /// Authenticates surface commands with `verifier` (a key ring and the freshness persisted
+    /// by the last run) on the contract's command identifier `command_id`. Without it, only
+    /// EStop is honoured: every other command is refused (`no_key`).
+    pub fn with_command_auth(mut self, verifier: crate::auth::Verifier, command_id: u16) -> Self {
+        self.gate.set_verifier(verifier, command_id);
+        self
+    }
+
+    /// The command verifier (its freshness reference, for the state file).
+    pub fn command_verifier(&self) -> &crate::auth::Verifier {
+        self.gate.verifier()
+    }
+
+    /// An EStop seen on a command frame the codec could not decode: honoured at the next tick.
+    pub fn undecodable_estop(&mut self) {
+        self.gate.undecodable_estop();
+        self.pending_estop = true;
     }
 
     /// Cycles at which the route's segments end, ascending: a surface-link loss finishes the
@@ -351,7 +370,8 @@ impl Supervisor {
         for s in inputs {
             self.ingest(s);
         }
-        let command = self.gate.fold(now, commands, &mut self.watch);
+        let mut command = self.gate.fold(now, commands, &mut self.watch);
+        command.estop |= std::mem::take(&mut self.pending_estop);
         if let Err(e) = self.try_initialise(now) {
             tracing::warn!(error = %e, "estimator could not start");
         }

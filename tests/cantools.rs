@@ -115,7 +115,8 @@ impl Row {
             Row::Command(s) => (
                 "SurfaceCommand",
                 json!({"ModeRequest": s.mode_request as u8, "EStop": flag(s.estop),
-                       "ClearEStop": flag(s.clear_estop), "Counter": s.counter}),
+                       "ClearEStop": flag(s.clear_estop), "Freshness": s.freshness_low,
+                       "Mac": s.mac}),
             ),
             Row::Status(s) => (
                 "SupervisorStatus",
@@ -179,7 +180,8 @@ fn rust_signals(c: &Codec, f: &RawFrame) -> Result<Vec<(&'static str, f64)>, Fra
             ("ModeRequest", f64::from(s.mode_request as u8)),
             ("EStop", b(s.estop)),
             ("ClearEStop", b(s.clear_estop)),
-            ("Counter", f64::from(s.counter)),
+            ("Freshness", f64::from(s.freshness_low)),
+            ("Mac", f64::from(s.mac)),
         ],
         Decoded::Status(s) => vec![
             ("Mode", f64::from(s.mode as u8)),
@@ -248,7 +250,8 @@ fn table(rng: &mut ChaCha8Rng) -> (Vec<Row>, Vec<Row>) {
             mode_request: ModeRequest::ALL[(i % 5) as usize],
             estop: i % 2 == 0,
             clear_estop: i % 7 == 0,
-            counter: k,
+            freshness_low: u(0.0, 16_777_215.0) as u32,
+            mac: u(0.0, 4_294_967_295.0) as u32,
         }));
         ok.push(Row::Status(SupervisorStatus {
             mode: StatusMode::ALL[(i % 6) as usize],

@@ -8,7 +8,7 @@ use benthic::record::candump_sink::CandumpRecorder;
 use benthic::record::mcap_sink::{McapConfig, McapRecorder, Node};
 use benthic::record::recipe::{RunRecipe, Source};
 use benthic::record::{Recorder, Tee};
-use benthic::replay::driver::{CheckOptions, replay};
+use benthic::replay::driver::{CheckOptions, replay_with};
 use benthic::replay::{Format, Log, candump_log, detect, mcap_log, onto};
 use benthic::runtime::inproc::InProcLoop;
 use benthic::runtime::mission::check_time_scale;
@@ -31,6 +31,9 @@ pub struct RecordArgs {
     /// Rotate the recording into a new part after this much log time (s).
     #[arg(long, requires = "record")]
     pub rotate_s: Option<f64>,
+    /// Replace existing output files (--record, --candump, sim's --out); otherwise refused.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn unix_now() -> Duration {
@@ -41,6 +44,7 @@ fn unix_now() -> Duration {
 
 fn mcap_config(args: &RecordArgs, path: PathBuf, node: Node) -> Result<McapConfig> {
     let mut cfg = McapConfig::new(path, node);
+    cfg.replace = args.force;
     if let Some(mb) = args.rotate_mb {
         if !(mb.is_finite() && mb > 0.0) {
             bail!("--rotate-mb = {mb} is not a positive size");
@@ -84,6 +88,7 @@ pub fn recorders(
             started,
             k,
             Box::new(MonotonicClock::default()),
+            args.force,
         )?;
         tee.0.push(Box::new(r));
     }
@@ -237,6 +242,10 @@ pub struct ReplayArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// The key file of the recorded run, when it authenticated surface commands (the
+    /// recording names the key by id only).
+    #[arg(long)]
+    pub command_key: Option<PathBuf>,
 }
 
 fn read_log(
@@ -335,7 +344,14 @@ pub fn replay_cmd(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunReci
         check: args.check,
         tolerance_rad_s: args.tolerance_rad_s,
     };
-    let s = replay(&log, &recipe, opts, &wall, &mut |n| bar.set_position(n))?;
+    let keys = args
+        .command_key
+        .as_deref()
+        .map(benthic::auth::load_key_ring)
+        .transpose()?;
+    let s = replay_with(&log, &recipe, keys, opts, &wall, &mut |n| {
+        bar.set_position(n)
+    })?;
     bar.finish_and_clear();
     if args.json {
         println!("{}", serde_json::to_string(&s)?);
@@ -438,6 +454,7 @@ pub fn recipe_of(
         calibration: calibration_source(calibration)?,
         safety,
         time_scale,
+        command_auth: None,
     })
 }
 

@@ -3,7 +3,7 @@
 //! in it, files by path and SHA-256.
 
 use super::DeployConfig;
-use super::sections::{CanSection, RecordingConfig};
+use super::sections::{CanSection, RecordingConfig, SecuritySection};
 use crate::control::{MpcConfig, NmpcConfig};
 use crate::estimate::EstimatorConfig;
 use crate::model::VehicleParams;
@@ -22,6 +22,7 @@ pub struct Effective {
     pub safety: SafetyConfig,
     pub can: CanView,
     pub recording: RecordingConfig,
+    pub security: SecuritySection,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -111,6 +112,7 @@ impl Effective {
                     .map_or_else(|| "embedded".into(), |(p, _)| p.display().to_string()),
             },
             recording: c.recording.clone(),
+            security: c.security.clone(),
         }
     }
 

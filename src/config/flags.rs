@@ -31,6 +31,8 @@ pub struct RunFlags {
     pub safety: Option<(PathBuf, String)>,
     pub auto_start: bool,
     pub link_timeout_s: Option<f64>,
+    pub command_key: Option<PathBuf>,
+    pub state_dir: Option<PathBuf>,
 }
 
 fn int(flag: &'static str, v: u64) -> Result<i64, FlagError> {
@@ -86,6 +88,12 @@ impl RunFlags {
         }
         if let Some(t) = self.link_timeout_s {
             o.set("safety.link_timeout_s", t);
+        }
+        if let Some(k) = &self.command_key {
+            o.set("security.command_key", abs(k));
+        }
+        if let Some(d) = &self.state_dir {
+            o.set("security.state_dir", abs(d));
         }
         Ok(o)
     }

@@ -28,7 +28,8 @@ use crate::safety::{SafetyConfig, SafetyError};
 use crate::scenario::{Scenario, embedded_terrain};
 use collect::{Issue, Issues, Validator, key_of_field, section};
 use sections::{
-    CanSection, ControllerSection, FieldError, MissionSection, RecordingConfig, VehicleIdentity,
+    CanSection, ControllerSection, FieldError, MissionSection, RecordingConfig, SecuritySection,
+    VehicleIdentity,
 };
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -38,7 +39,7 @@ use thiserror::Error;
 /// Where the unit file expects the configuration.
 pub const DEFAULT_PATH: &str = "/etc/benthic/benthic.toml";
 
-const TOP_LEVEL: [&str; 8] = [
+const TOP_LEVEL: [&str; 9] = [
     "calibration",
     "vehicle",
     "mission",
@@ -47,6 +48,7 @@ const TOP_LEVEL: [&str; 8] = [
     "safety",
     "can",
     "recording",
+    "security",
 ];
 
 #[derive(Debug, Error)]
@@ -136,6 +138,8 @@ pub struct DeployConfig {
     /// DBC text when `[can] dbc` names a file (checked at load).
     pub dbc: Option<(PathBuf, String)>,
     pub recording: RecordingConfig,
+    /// `command_key` resolved against the config file's directory.
+    pub security: SecuritySection,
 }
 
 fn sha256_hex(text: &str) -> String {
@@ -463,6 +467,22 @@ impl DeployConfig {
                 key_of: &field_key,
             },
         );
+        let security = section(
+            &mut issues,
+            "security",
+            &SecuritySection::default(),
+            root.get("security"),
+            &Validator {
+                validate: &SecuritySection::validate,
+                key_of: &field_key,
+            },
+        )
+        .map(|mut s| {
+            s.command_key = s
+                .command_key
+                .map(|k| base_dir.join(k).display().to_string());
+            s
+        });
 
         let (
             Some(calibration),
@@ -477,6 +497,7 @@ impl DeployConfig {
             Some(safety),
             Some(can),
             Some(recording),
+            Some(security),
             true,
         ) = (
             calibration,
@@ -491,6 +512,7 @@ impl DeployConfig {
             safety,
             can,
             recording,
+            security,
             issues.is_empty(),
         )
         else {
@@ -550,6 +572,7 @@ impl DeployConfig {
             can,
             dbc,
             recording,
+            security,
         })
     }
 

@@ -244,6 +244,44 @@ impl RecordingConfig {
     }
 }
 
+/// `[security]`: the surface-command key ring and where the command freshness is kept.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SecuritySection {
+    /// The key file (owner-only; relative to the config file). Unset: the systemd credential
+    /// `command-key` (`LoadCredential=`) when the unit passes one, else no key: only EStop is
+    /// honoured.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub command_key: Option<String>,
+    /// Absolute directory of `command-freshness.json` (the unit's `StateDirectory=`).
+    pub state_dir: String,
+}
+
+impl Default for SecuritySection {
+    fn default() -> Self {
+        Self {
+            command_key: None,
+            state_dir: "/var/lib/benthic".into(),
+        }
+    }
+}
+
+impl SecuritySection {
+    pub fn validate(&self) -> Result<(), FieldError> {
+        if !self.state_dir.starts_with('/') {
+            return Err(bad(
+                "state_dir",
+                format!("{:?}", self.state_dir),
+                "an absolute path (e.g. /var/lib/benthic)",
+            ));
+        }
+        if self.command_key.as_deref() == Some("") {
+            return Err(bad("command_key", "\"\"", "a key file path"));
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -255,6 +293,17 @@ mod tests {
         assert!(ControllerSection::default().validate().is_ok());
         assert!(CanSection::default().validate().is_ok());
         assert!(RecordingConfig::default().validate().is_ok());
+        assert!(SecuritySection::default().validate().is_ok());
+        let e = SecuritySection {
+            state_dir: "state".into(),
+            ..SecuritySection::default()
+        }
+        .validate()
+        .expect_err("relative");
+        assert_eq!(
+            e.to_string(),
+            "state_dir = \"state\" is out of range; allowed an absolute path (e.g. /var/lib/benthic)"
+        );
         let e = CanSection {
             reopen_max_ms: 5,
             ..CanSection::default()

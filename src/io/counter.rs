@@ -1,5 +1,5 @@
-//! Receiver-side rolling-counter check for the safety-relevant frames (SurfaceCommand,
-//! MotorSetpoint): rejects repeated, stale and jumping counters.
+//! Receiver-side rolling-counter check for MotorSetpoint (at the drive): rejects repeated,
+//! stale and jumping counters. Surface commands carry a freshness value instead (`crate::auth`).
 
 use crate::io::frame::FrameError;
 

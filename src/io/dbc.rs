@@ -188,7 +188,7 @@ impl MessageKind {
     /// (`frame.rs`) passes values positionally in this order.
     pub fn signal_names(self) -> &'static [&'static str] {
         match self {
-            Self::SurfaceCommand => &["ModeRequest", "EStop", "ClearEStop", "Counter", "Crc"],
+            Self::SurfaceCommand => &["ModeRequest", "EStop", "ClearEStop", "Freshness", "Mac"],
             Self::MotorSetpoint => &["LeftSetpoint", "RightSetpoint", "Counter", "Enable", "Crc"],
             Self::TrackEncoderLeft | Self::TrackEncoderRight => &["WheelSpeed", "Ticks"],
             Self::InsAttitude => &["Heading", "YawRate", "Roll", "Pitch", "HeadingSigma"],
@@ -197,9 +197,10 @@ impl MessageKind {
         }
     }
 
-    /// Safety-relevant: carries `Counter` (4 bits) and `Crc` (CRC-8, byte-aligned).
+    /// Carries `Counter` (4 bits) and `Crc` (CRC-8, byte-aligned). SurfaceCommand is
+    /// authenticated instead (`Freshness`, `Mac`: `crate::auth`).
     pub fn is_protected(self) -> bool {
-        matches!(self, Self::SurfaceCommand | Self::MotorSetpoint)
+        matches!(self, Self::MotorSetpoint)
     }
 }
 
@@ -384,6 +385,9 @@ fn message_spec(dbc: &Dbc, origin: &str, kind: MessageKind) -> Result<MessageSpe
     } else {
         None
     };
+    if kind == MessageKind::SurfaceCommand {
+        check_authentication(origin, name, &signals)?;
+    }
     Ok(MessageSpec {
         kind,
         id,
@@ -498,6 +502,49 @@ fn signal_spec(
     })
 }
 
+fn raw_shape(s: &SignalSpec, len: u8, max: i64) -> bool {
+    s.len == len
+        && !s.signed
+        && s.factor == 1.0
+        && s.offset == 0.0
+        && s.raw_min == 0
+        && s.raw_max == max
+}
+
+/// The authenticated command's `Freshness` and `Mac` must be the raw integers `crate::auth`
+/// computes with: the MAC is over the full value, and a scaled or narrower signal would change
+/// what is sent.
+fn check_authentication(
+    origin: &str,
+    message: &'static str,
+    signals: &[SignalSpec],
+) -> Result<(), DbcError> {
+    let bad = |signal, reason| DbcError::BadProtection {
+        origin: origin.to_string(),
+        message,
+        signal,
+        reason,
+    };
+    for s in signals {
+        match s.name {
+            "Freshness" if !raw_shape(s, 24, (1 << 24) - 1) => {
+                return Err(bad(
+                    "Freshness",
+                    "must be 24 bits unsigned, factor 1, range [0|16777215]",
+                ));
+            }
+            "Mac" if !raw_shape(s, 32, (1 << 32) - 1) => {
+                return Err(bad(
+                    "Mac",
+                    "must be 32 bits unsigned, factor 1, range [0|4294967295]",
+                ));
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 fn check_protection(
     origin: &str,
     message: &'static str,
@@ -508,14 +555,6 @@ fn check_protection(
         message,
         signal,
         reason,
-    };
-    let raw_shape = |s: &SignalSpec, len: u8, max: i64| {
-        s.len == len
-            && !s.signed
-            && s.factor == 1.0
-            && s.offset == 0.0
-            && s.raw_min == 0
-            && s.raw_max == max
     };
     for s in signals {
         match s.name {

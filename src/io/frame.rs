@@ -10,9 +10,10 @@
 //! age's 10 ms / 20 ms resolution. A frame whose age reaches back before the supervisor's epoch is
 //! rejected (`ValidBeforeEpoch`): `Duration` cannot be negative and no estimator state exists then.
 //!
-//! Protection of SurfaceCommand / MotorSetpoint: a 4-bit rolling counter and a CRC-8 (`crc.rs`)
-//! over the id and payload. [`Codec::decode`] checks DLC, then CRC, then every signal's range; the
-//! counter needs per-sender state, so the receiver keeps one [`CounterGuard`] per message.
+//! Protection of MotorSetpoint: a 4-bit rolling counter and a CRC-8 (`crc.rs`) over the id and
+//! payload. [`Codec::decode`] checks DLC, then CRC, then every signal's range; the counter needs
+//! per-sender state, so the receiver keeps a [`CounterGuard`]. SurfaceCommand carries a
+//! freshness value and a MAC instead, verified by the supervisor (`crate::auth`).
 
 use crate::inputs::{SensorInput, Track};
 use crate::io::counter::check_counter;
@@ -77,13 +78,37 @@ pub struct MotorSetpoint {
     pub counter: u8,
 }
 
-/// Operator command from the surface (`SurfaceCommand`).
+/// Operator command from the surface (`SurfaceCommand`), authenticated (`crate::auth`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SurfaceCommand {
     pub mode_request: ModeRequest,
     pub estop: bool,
     pub clear_estop: bool,
-    pub counter: u8,
+    /// Low 24 bits of the sender's freshness value.
+    pub freshness_low: u32,
+    /// Truncated AES-CMAC over the id, [`SurfaceCommand::command_byte`] and the freshness.
+    pub mac: u32,
+}
+
+/// The byte the command MAC covers: ModeRequest in bits 0-3, EStop bit 4, ClearEStop bit 5
+/// (the decoded values, so that what is authenticated is exactly what is acted on).
+pub fn command_byte(mode_request: ModeRequest, estop: bool, clear_estop: bool) -> u8 {
+    (mode_request as u8 & 0x0f) | (u8::from(estop) << 4) | (u8::from(clear_estop) << 5)
+}
+
+impl SurfaceCommand {
+    pub fn command_byte(&self) -> u8 {
+        command_byte(self.mode_request, self.estop, self.clear_estop)
+    }
+
+    /// What [`crate::auth::Verifier::check`] needs.
+    pub fn authenticated(&self) -> crate::auth::Authenticated {
+        crate::auth::Authenticated {
+            command: self.command_byte(),
+            freshness_low: self.freshness_low,
+            mac: self.mac,
+        }
+    }
 }
 
 /// Supervisor heartbeat (`SupervisorStatus`).
@@ -298,19 +323,55 @@ impl Codec {
         self.finish_encode(r)
     }
 
-    /// `SurfaceCommand` with `c.counter` and the CRC filled in.
+    /// `SurfaceCommand` with the freshness and MAC it carries (see [`Codec::sign_command`]).
     pub fn encode_command(&self, c: &SurfaceCommand) -> Result<RawFrame, FrameError> {
-        let r = check_counter(c.counter).and_then(|()| {
-            let values = [
-                c.mode_request as i64 as f64,
-                flag(c.estop),
-                flag(c.clear_estop),
-                f64::from(c.counter),
-                0.0,
-            ];
-            self.encode_values(MessageKind::SurfaceCommand, &values)
-        });
-        self.finish_encode(r)
+        let values = [
+            c.mode_request as i64 as f64,
+            flag(c.estop),
+            flag(c.clear_estop),
+            f64::from(c.freshness_low),
+            f64::from(c.mac),
+        ];
+        self.finish_encode(self.encode_values(MessageKind::SurfaceCommand, &values))
+    }
+
+    /// Whether `f`, on the command identifier, has its EStop signal set: read even when the
+    /// frame is otherwise undecodable (wrong DLC, a bad signal), since an EStop is always
+    /// honoured. Only bits inside the frame's length count.
+    pub fn estop_asserted(&self, f: &RawFrame) -> bool {
+        let m = self.message(MessageKind::SurfaceCommand);
+        if f.id != m.id {
+            return false;
+        }
+        m.signals.iter().any(|s| {
+            s.name == "EStop"
+                && u32::from(s.start_bit) + u32::from(s.len) <= u32::from(f.len.min(8)) * 8
+                && s.extract(&f.data) != 0
+        })
+    }
+
+    /// The identifier the command MAC covers (this contract's `SurfaceCommand`).
+    pub fn command_id(&self) -> u16 {
+        self.message(MessageKind::SurfaceCommand).id
+    }
+
+    /// An authenticated `SurfaceCommand`: `signer`'s next freshness value and its MAC.
+    pub fn sign_command(
+        &self,
+        mode_request: ModeRequest,
+        estop: bool,
+        clear_estop: bool,
+        signer: &mut crate::auth::Signer,
+    ) -> Result<RawFrame, FrameError> {
+        let byte = command_byte(mode_request, estop, clear_estop);
+        let a = signer.sign(self.command_id(), byte);
+        self.encode_command(&SurfaceCommand {
+            mode_request,
+            estop,
+            clear_estop,
+            freshness_low: a.freshness_low,
+            mac: a.mac,
+        })
     }
 
     pub fn encode_status(&self, s: &SupervisorStatus) -> Result<RawFrame, FrameError> {
@@ -517,13 +578,14 @@ impl Codec {
         };
         Ok(match m.kind {
             MessageKind::SurfaceCommand => {
-                let [mode, estop, clear, counter, _crc] = self.values(m, f)?;
+                let [mode, estop, clear, freshness, mac] = self.values(m, f)?;
                 Decoded::Command(SurfaceCommand {
                     mode_request: ModeRequest::from_raw(mode as i64)
                         .ok_or_else(|| unknown("ModeRequest", mode))?,
                     estop: estop != 0.0,
                     clear_estop: clear != 0.0,
-                    counter: counter as u8,
+                    freshness_low: freshness as u32,
+                    mac: mac as u32,
                 })
             }
             MessageKind::MotorSetpoint => {

@@ -30,17 +30,16 @@ pub struct CandumpRecorder {
 
 impl CandumpRecorder {
     /// `started_unix`: wall time of the runtime clock's zero; `time_scale`: the clock's K.
+    /// An existing file is refused unless `replace`.
     pub fn create(
         path: PathBuf,
         iface: &str,
         started_unix: Duration,
         time_scale: f64,
         wall: Box<dyn Clock>,
+        replace: bool,
     ) -> Result<Self, RecordError> {
-        let file = File::create(&path).map_err(|source| RecordError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let file = super::create_output(&path, replace)?;
         Ok(Self {
             summary: RecordSummary {
                 files: vec![path.clone()],

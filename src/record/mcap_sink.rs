@@ -82,6 +82,9 @@ pub struct McapConfig {
     pub rotate_log: Option<Duration>,
     /// zstd level (1..=19).
     pub zstd_level: u32,
+    /// Replace an existing recording (and ignore stale parts of an older one); otherwise an
+    /// existing file refuses the recording before anything is written.
+    pub replace: bool,
 }
 
 impl McapConfig {
@@ -94,6 +97,7 @@ impl McapConfig {
             rotate_bytes: None,
             rotate_log: None,
             zstd_level: 3,
+            replace: false,
         }
     }
 
@@ -184,6 +188,13 @@ impl McapRecorder {
         obstacles: Vec<(f64, f64, f64)>,
     ) -> Result<Self, RecordError> {
         cfg.validate()?;
+        let stale = part_path(&cfg.path, 1);
+        if !cfg.replace && std::fs::symlink_metadata(&stale).is_ok() {
+            return Err(RecordError::Exists {
+                path: stale,
+                why: " (a part of an older recording under the same name)",
+            });
+        }
         let codec = Codec::embedded().map_err(|e| mcap_err(&cfg.path, e))?;
         let mut r = Self {
             cfg,
@@ -211,10 +222,7 @@ impl McapRecorder {
 
     fn open_part(&mut self, at: Duration) -> Result<Open, RecordError> {
         let path = part_path(&self.cfg.path, self.part);
-        let file = File::create(&path).map_err(|source| RecordError::Io {
-            path: path.clone(),
-            source,
-        })?;
+        let file = super::create_output(&path, self.cfg.replace)?;
         let opts = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(self.cfg.zstd_level)

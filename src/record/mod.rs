@@ -38,6 +38,36 @@ pub enum RecordError {
         value: String,
         allowed: &'static str,
     },
+    #[error("{path} already exists{why} (use --force to replace it)")]
+    Exists { path: PathBuf, why: &'static str },
+}
+
+/// Opens a recording file for writing: created exclusively unless `replace` (no existing
+/// recording is overwritten by accident; `--force` asks for it).
+pub(crate) fn create_output(
+    path: &std::path::Path,
+    replace: bool,
+) -> Result<std::fs::File, RecordError> {
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true);
+    if replace {
+        o.create(true).truncate(true);
+    } else {
+        o.create_new(true);
+    }
+    o.open(path).map_err(|source| {
+        if source.kind() == std::io::ErrorKind::AlreadyExists {
+            RecordError::Exists {
+                path: path.to_path_buf(),
+                why: "",
+            }
+        } else {
+            RecordError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        }
+    })
 }
 
 /// What a recorder wrote, printed at the end of a run.

@@ -3,6 +3,7 @@
 //! safety table, time scale). Stored in every recording, so `benthic replay` rebuilds the core
 //! the log was made with; the CLI builds its missions through it too, so both paths agree.
 
+use crate::auth::{KeyId, KeyRing, Verifier};
 use crate::correction::Calibration;
 use crate::io::dbc::Codec;
 use crate::runtime::core::RuntimeCore;
@@ -32,6 +33,42 @@ pub enum RecipeError {
     },
     #[error("recipe is not valid JSON: {0}")]
     Json(String),
+    #[error(
+        "the recorded run authenticated surface commands with key {key}: give its key file \
+         (--command-key) to replay them"
+    )]
+    KeyNeeded { key: KeyId },
+    #[error(
+        "--command-key: the recorded run used key {recorded} (previous {recorded_previous:?}), this file holds {given} (previous {given_previous:?})"
+    )]
+    KeyMismatch {
+        recorded: KeyId,
+        recorded_previous: Option<KeyId>,
+        given: KeyId,
+        given_previous: Option<KeyId>,
+    },
+}
+
+/// How the recorded run verified surface commands: its keys (by id, never the key) and the
+/// freshness it started above, so that a replay with the same key file decides the same.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecipeAuth {
+    pub key: KeyId,
+    pub previous: Option<KeyId>,
+    pub above: u64,
+}
+
+impl RecipeAuth {
+    /// Of a verifier before its first command.
+    pub fn of(v: &Verifier) -> Self {
+        let (key, previous) = v.key_ids().unwrap_or((KeyId(0), None));
+        Self {
+            key,
+            previous,
+            above: v.last(),
+        }
+    }
 }
 
 /// Where a scenario or calibration came from.
@@ -60,6 +97,10 @@ pub struct RunRecipe {
     pub calibration: Source,
     pub safety: SafetyConfig,
     pub time_scale: f64,
+    /// `None`: no command key (only EStop was honoured), and recordings from before the
+    /// command path was authenticated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command_auth: Option<RecipeAuth>,
 }
 
 pub const DEFAULT_CALIBRATION: &str = "paper-2024";
@@ -77,6 +118,7 @@ impl RunRecipe {
             calibration: Source::Builtin(DEFAULT_CALIBRATION.to_string()),
             safety: SafetyConfig::default(),
             time_scale: 1.0,
+            command_auth: None,
         }
     }
 
@@ -116,17 +158,43 @@ impl RunRecipe {
         Ok(Mission::new(self.scenario()?, period, self.start_mode()?)?)
     }
 
-    /// A fresh core, exactly as `benthic run` builds it.
+    /// A fresh core, exactly as `benthic run` builds it (without a command key).
     pub fn core(&self) -> Result<RuntimeCore, RecipeError> {
+        self.core_with(None)
+    }
+
+    /// [`Self::core`] verifying commands with `keys` as the recorded run did: the same key
+    /// ids, from the same freshness.
+    pub fn core_with(&self, keys: Option<KeyRing>) -> Result<RuntimeCore, RecipeError> {
         let m = self.mission()?;
-        let sup = m.supervisor(
+        let mut sup = m.supervisor(
             self.controller,
             self.correction,
             &self.calibration()?,
             &self.safety,
             self.time_scale,
         )?;
-        Ok(RuntimeCore::new(Codec::embedded()?, sup))
+        let codec = Codec::embedded()?;
+        if let Some(a) = self.command_auth {
+            let Some(mut ring) = keys else {
+                return Err(RecipeError::KeyNeeded { key: a.key });
+            };
+            let given_previous = ring.previous.as_ref().map(|k| k.id());
+            // A previous key the run had already retired is not in the recipe.
+            if a.previous.is_none() {
+                ring.previous = None;
+            }
+            if ring.current.id() != a.key || ring.previous.as_ref().map(|k| k.id()) != a.previous {
+                return Err(RecipeError::KeyMismatch {
+                    recorded: a.key,
+                    recorded_previous: a.previous,
+                    given: ring.current.id(),
+                    given_previous,
+                });
+            }
+            sup = sup.with_command_auth(Verifier::new(ring, a.above), codec.command_id());
+        }
+        Ok(RuntimeCore::new(codec, sup))
     }
 
     pub fn to_json(&self) -> String {
@@ -137,7 +205,14 @@ impl RunRecipe {
     /// Parses a recipe and checks its time scale (the one field every reader uses directly,
     /// `replay --onto` included, before any core is built).
     pub fn from_json(text: &str) -> Result<Self, RecipeError> {
-        let r: Self = serde_json::from_str(text).map_err(|e| RecipeError::Json(e.to_string()))?;
+        let mut v: serde_json::Value =
+            serde_json::from_str(text).map_err(|e| RecipeError::Json(e.to_string()))?;
+        // Recordings from before the command path was authenticated carry the rolling-counter
+        // setting, which no longer exists (the freshness value replaced it).
+        if let Some(s) = v.get_mut("safety").and_then(|s| s.as_object_mut()) {
+            s.remove("counter_max_delta");
+        }
+        let r: Self = serde_json::from_value(v).map_err(|e| RecipeError::Json(e.to_string()))?;
         crate::runtime::mission::check_time_scale(r.time_scale)?;
         Ok(r)
     }
@@ -158,6 +233,42 @@ mod tests {
         assert_eq!(m.scenario.seed, 7);
         assert_eq!(m.scenario.cycles, 1000);
         assert!(back.core().is_ok());
+    }
+
+    #[test]
+    fn an_authenticated_recipe_needs_the_same_key_and_starts_at_the_recorded_freshness() {
+        use crate::auth::CommandKey;
+        let key = |b| CommandKey::from_bytes([b; 16]);
+        let ring = |c, p: Option<u8>| KeyRing {
+            current: key(c),
+            previous: p.map(key),
+        };
+        let mut r = RunRecipe::builtin("case1", ControllerChoice::Mpc);
+        r.command_auth = Some(RecipeAuth {
+            key: key(1).id(),
+            previous: None,
+            above: 500,
+        });
+        let back = RunRecipe::from_json(&r.to_json()).expect("parses");
+        assert_eq!(back, r);
+        let e = r.core().err().expect("no key");
+        assert!(e.to_string().contains("give its key file"), "{e}");
+        let e = r.core_with(Some(ring(2, None))).err().expect("another key");
+        assert!(matches!(e, RecipeError::KeyMismatch { .. }), "{e}");
+        // a previous key the run had retired is dropped, not a mismatch
+        let core = r.core_with(Some(ring(1, Some(3)))).expect("same key");
+        let v = core.supervisor().command_verifier();
+        assert_eq!(v.last(), 500);
+        assert_eq!(v.key_ids(), Some((key(1).id(), None)));
+        // a recording from before authentication: its counter setting is ignored
+        let mut old: serde_json::Value =
+            serde_json::from_str(&RunRecipe::builtin("case1", ControllerChoice::Mpc).to_json())
+                .expect("json");
+        old["safety"]["counter_max_delta"] = serde_json::json!(2);
+        let old = old.to_string();
+        let old = RunRecipe::from_json(&old).expect("an old recipe still parses");
+        assert_eq!(old.command_auth, None);
+        assert!(old.core().is_ok());
     }
 
     #[test]

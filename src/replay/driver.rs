@@ -221,7 +221,20 @@ pub fn replay(
     wall: &dyn Clock,
     progress: &mut dyn FnMut(u64),
 ) -> Result<ReplaySummary, ReplayError> {
-    let mut core = recipe.core()?;
+    replay_with(log, recipe, None, opts, wall, progress)
+}
+
+/// [`replay`] verifying the recorded surface commands with `keys` (see
+/// [`RunRecipe::core_with`]).
+pub fn replay_with(
+    log: &Log,
+    recipe: &RunRecipe,
+    keys: Option<crate::auth::KeyRing>,
+    opts: CheckOptions,
+    wall: &dyn Clock,
+    progress: &mut dyn FnMut(u64),
+) -> Result<ReplaySummary, ReplayError> {
+    let mut core = recipe.core_with(keys)?;
     let started = wall.now();
     let mut checker = opts
         .check

@@ -134,7 +134,12 @@ impl RuntimeCore {
                 &mut self.stats.foreign_supervisor,
                 "setpoint/status frames from another node: is a second supervisor on the bus?",
             ),
-            Err(_) => self.stats.rejected += 1,
+            Err(_) => {
+                self.stats.rejected += 1;
+                if self.codec.estop_asserted(f) {
+                    self.sup.undecodable_estop();
+                }
+            }
         }
     }
 
@@ -155,7 +160,9 @@ impl RuntimeCore {
         let out = self.sup.step_with(now, &[], &self.commands);
         self.commands.clear();
         let mut faults = out.faults;
-        let rejects = self.stats.rejected + self.stats.unknown_id;
+        // Refused surface commands show as FrameRejects too: the surface sees them in the status.
+        let rejects =
+            self.stats.rejected + self.stats.unknown_id + self.sup.command_counters().refused();
         if rejects > self.rejects_seen {
             faults |= FaultBits::FRAME_REJECTS;
             self.rejects_seen = rejects;

@@ -1,6 +1,7 @@
 //! The runtime core against the vehicle node, frame by frame in memory on a manual clock: the
 //! whole CAN contract both ways, deterministic.
 use super::*;
+use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
 use crate::correction::Calibration;
 use crate::io::clock::{Clock, ManualClock};
 use crate::io::frame::{MotorSetpoint, SurfaceCommand};
@@ -20,6 +21,12 @@ pub(super) struct Loop {
     pub(super) next_tick: Duration,
     pub(super) to_core: Vec<RawFrame>,
     pub(super) sent: Vec<RawFrame>,
+    /// The surface's signer (the core verifies with the same key).
+    pub(super) signer: Signer,
+}
+
+fn surface_key() -> CommandKey {
+    CommandKey::from_bytes(*b"benthic-core-key")
 }
 
 pub(super) fn mission(period: Option<Duration>) -> Mission {
@@ -34,9 +41,14 @@ pub(super) fn mission(period: Option<Duration>) -> Mission {
 pub(super) fn rig(period: Option<Duration>, safety: SafetyConfig) -> Loop {
     let m = mission(period);
     let cal = Calibration::paper_2024();
+    let ring = KeyRing {
+        current: surface_key(),
+        previous: None,
+    };
     let sup = m
         .supervisor(ControllerChoice::MpcKf, true, &cal, &safety, 1.0)
-        .expect("supervisor");
+        .expect("supervisor")
+        .with_command_auth(Verifier::new(ring, 0), 0x010);
     let launch = m.launch_setpoints(&cal, true);
     let codec = || Codec::embedded().expect("codec");
     Loop {
@@ -47,6 +59,7 @@ pub(super) fn rig(period: Option<Duration>, safety: SafetyConfig) -> Loop {
         next_tick: Duration::ZERO,
         to_core: Vec::new(),
         sent: Vec::new(),
+        signer: Signer::new(surface_key(), 1),
     }
 }
 
@@ -90,17 +103,12 @@ impl Loop {
         }
     }
 
-    fn command(&self, c: SurfaceCommand) -> RawFrame {
-        self.core.codec().encode_command(&c).expect("encodes")
-    }
-}
-
-fn cmd(counter: u8, mode_request: ModeRequest, estop: bool, clear_estop: bool) -> SurfaceCommand {
-    SurfaceCommand {
-        mode_request,
-        estop,
-        clear_estop,
-        counter,
+    /// An authentic command frame, as `benthic command` sends it.
+    fn command(&mut self, mode_request: ModeRequest, estop: bool, clear_estop: bool) -> RawFrame {
+        self.core
+            .codec()
+            .sign_command(mode_request, estop, clear_estop, &mut self.signer)
+            .expect("encodes")
     }
 }
 
@@ -167,25 +175,35 @@ fn unknown_ids_and_wrong_dlc_are_counted_and_ignored() {
 }
 
 #[test]
-fn estop_frame_zeroes_the_next_setpoint_and_corrupt_or_repeated_commands_do_not() {
+fn any_estop_frame_zeroes_the_next_setpoint_and_forged_or_replayed_commands_do_nothing() {
     let mut l = rig(Some(Duration::from_millis(100)), SafetyConfig::unattended());
     l.ticks(10);
     let now = l.clock.now();
-    let ok = l.command(cmd(0, ModeRequest::None, false, false));
+    let ok = l.command(ModeRequest::None, false, false);
     l.core.on_frame(&ok, now);
-    let mut corrupt = l.command(cmd(1, ModeRequest::None, true, false));
-    corrupt.data[2] ^= 0xFF;
-    l.core.on_frame(&corrupt, now);
+    let mut forged_hold = l.command(ModeRequest::Hold, false, false);
+    forged_hold.data[6] ^= 0x01;
+    l.core.on_frame(&forged_hold, now);
     let t = l.ticks(1).remove(0);
-    assert!(l.setpoint(&t.setpoint).enable, "corrupt e-stop ignored");
-    assert_eq!(l.core.codec().stats().bad_crc, 1);
-    // Same counter as the accepted frame: a repeat.
-    let repeated = l.command(cmd(0, ModeRequest::None, true, false));
-    l.core.on_frame(&repeated, l.clock.now());
+    assert!(
+        l.setpoint(&t.setpoint).enable,
+        "Hold with a bad MAC ignored"
+    );
+    match l.core.codec().decode(&t.status.expect("status"), now) {
+        Ok(Decoded::Status(s)) => assert!(
+            s.faults.contains(FaultBits::FRAME_REJECTS),
+            "a refused command shows in the status"
+        ),
+        other => panic!("{other:?}"),
+    }
+    l.core.on_frame(&ok, l.clock.now());
     let t = l.ticks(1).remove(0);
-    assert!(l.setpoint(&t.setpoint).enable, "repeated e-stop ignored");
-    assert_eq!(l.core.supervisor().command_counters().repeated, 1);
-    let estop = l.command(cmd(1, ModeRequest::None, true, false));
+    assert!(l.setpoint(&t.setpoint).enable, "replayed frame ignored");
+    let c = l.core.supervisor().command_counters();
+    assert_eq!((c.accepted, c.bad_mac, c.replayed), (1, 1, 1));
+    // An EStop whose MAC does not verify still stops at the next tick.
+    let mut estop = l.command(ModeRequest::None, true, false);
+    estop.data[7] ^= 0x80;
     l.core.on_frame(&estop, l.clock.now());
     let t = l.ticks(1).remove(0);
     let s = l.setpoint(&t.setpoint);
@@ -194,14 +212,29 @@ fn estop_frame_zeroes_the_next_setpoint_and_corrupt_or_repeated_commands_do_not(
         let s = l.setpoint(&t.setpoint);
         assert!(!s.enable && s.left_rad_s == 0.0, "latched");
     }
-    let clear = l.command(cmd(2, ModeRequest::None, false, true));
+    let mut forged_clear = l.command(ModeRequest::Track, false, true);
+    forged_clear.data[4] ^= 0x10;
+    l.core.on_frame(&forged_clear, l.clock.now());
+    assert_eq!(l.ticks(1)[0].out.mode, Mode::Fault, "forged ClearEStop");
+    let clear = l.command(ModeRequest::None, false, true);
     l.core.on_frame(&clear, l.clock.now());
     assert_eq!(l.ticks(1)[0].out.mode, Mode::Standby);
-    let track = l.command(cmd(3, ModeRequest::Track, false, false));
+    let track = l.command(ModeRequest::Track, false, false);
     l.core.on_frame(&track, l.clock.now());
     let t = l.ticks(1).remove(0);
     assert_eq!(t.out.mode, Mode::Tracking);
     assert!(l.setpoint(&t.setpoint).enable);
+    // `cansend can0 010#10`: one byte, EStop set — undecodable (DLC 1), honoured all the same.
+    let short = RawFrame::new(0x010, &[0x10]).expect("frame");
+    l.core.on_frame(&short, l.clock.now());
+    let t = l.ticks(1).remove(0);
+    assert!(
+        !l.setpoint(&t.setpoint).enable,
+        "short EStop frame honoured"
+    );
+    assert_eq!(l.core.codec().stats().wrong_dlc, 1);
+    let c = l.core.supervisor().command_counters();
+    assert_eq!((c.estops, c.estops_unauthenticated, c.bad_mac), (2, 2, 3));
 }
 
 #[test]
@@ -222,8 +255,11 @@ fn the_core_reports_the_newest_encoder_arrival_of_each_tick() {
     }
 }
 
+/// docs/can.md's example: Track with the example key 000102…0f at freshness 1.
+const DOCUMENTED_TRACK_FRAME: &str = "010#02010000C6437343";
+
 #[test]
-fn documented_cansend_frames_decode_as_described() {
+fn documented_command_frames_decode_as_described() {
     let codec = Codec::embedded().expect("codec");
     let frame = |hex: &str| {
         let bytes: Vec<u8> = (0..hex.len())
@@ -232,23 +268,54 @@ fn documented_cansend_frames_decode_as_described() {
             .collect();
         RawFrame::new(0x010, &bytes).expect("valid")
     };
-    // docs/can.md: (frame, request, estop, clear, counter)
-    for (hex, req, estop, clear, counter) in [
-        ("0200E4", ModeRequest::Track, false, false, 0),
-        ("0201F9", ModeRequest::Track, false, false, 1),
-        ("1002F2", ModeRequest::None, true, false, 2),
-        ("20032E", ModeRequest::None, false, true, 3),
-        ("010444", ModeRequest::Standby, false, false, 4),
-        ("02058D", ModeRequest::Track, false, false, 5),
-        ("0306E6", ModeRequest::Hold, false, false, 6),
-        ("04061F", ModeRequest::Stop, false, false, 6),
+    // docs/can.md: (frame, request, estop, clear, freshness, MAC)
+    for (hex, req, estop, clear, freshness_low, mac) in [
+        (
+            "0201000012345678",
+            ModeRequest::Track,
+            false,
+            false,
+            1,
+            0x7856_3412,
+        ),
+        (
+            "10ffffff00000000",
+            ModeRequest::None,
+            true,
+            false,
+            0xff_ffff,
+            0,
+        ),
+        (
+            "20020100efbeadde",
+            ModeRequest::None,
+            false,
+            true,
+            0x102,
+            0xdead_beef,
+        ),
     ] {
         let f = frame(hex);
-        assert_eq!(f.to_string(), format!("010#{hex}"));
+        assert_eq!(f.to_string(), format!("010#{}", hex.to_uppercase()));
         assert_eq!(
             codec.decode(&f, Duration::ZERO),
-            Ok(Decoded::Command(cmd(counter, req, estop, clear))),
+            Ok(Decoded::Command(SurfaceCommand {
+                mode_request: req,
+                estop,
+                clear_estop: clear,
+                freshness_low,
+                mac,
+            })),
             "{hex}"
         );
     }
+    // the frame `benthic command` sends for the documented example key
+    let key = CommandKey::from_bytes([
+        0x00, 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 0x07, 0x08, 0x09, 0x0a, 0x0b, 0x0c, 0x0d, 0x0e,
+        0x0f,
+    ]);
+    let f = codec
+        .sign_command(ModeRequest::Track, false, false, &mut Signer::new(key, 1))
+        .expect("signs");
+    assert_eq!(f.to_string(), DOCUMENTED_TRACK_FRAME);
 }

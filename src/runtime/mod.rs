@@ -10,6 +10,7 @@
 pub mod clock;
 pub mod core;
 pub mod faults;
+pub mod freshness;
 pub mod histogram;
 pub mod inproc;
 pub mod mission;
@@ -60,6 +61,8 @@ pub struct RunOptions {
     pub run: RunConfig,
     /// Fault injection (`--fault solver-fail@…`; test tooling).
     pub faults: Vec<faults::FaultSpec>,
+    /// The command verifier and its state file; `None`: only EStop is honoured.
+    pub command_auth: Option<freshness::OpenedAuth>,
 }
 
 /// Everything `benthic vehicle-sim` needs.
@@ -159,6 +162,19 @@ pub fn run_supervisor_with(
             opts.time_scale,
         )?
         .with_failing_controller(faults::fail_windows(&opts.faults, opts.mission.period()));
+    let sup = match opts.command_auth {
+        Some(auth) => {
+            svc = svc.with_freshness(auth.keeper);
+            sup.with_command_auth(auth.verifier, codec.command_id())
+        }
+        None => {
+            tracing::warn!(
+                "no command key ([security] command_key, --command-key, or the `command-key` \
+                 credential): only EStop is honoured, every other surface command is refused"
+            );
+            sup
+        }
+    };
     let ids = contract_ids(&codec);
     let mut core = core::RuntimeCore::new(codec, sup);
     let rt = runtime()?;

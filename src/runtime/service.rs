@@ -16,6 +16,7 @@ use crate::io::socket::BusOpener;
 use crate::notify::{Lifecycle, NoNotifier, Notice, Notifier, SdNotifier};
 use crate::record::{Level, Recorder};
 use crate::runtime::core::RuntimeCore;
+use crate::runtime::freshness::{FreshnessKeeper, FreshnessStats};
 use crate::supervisor::StepOutput;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -78,6 +79,8 @@ pub struct ServiceSummary {
     pub reloads: ReloadStats,
     /// The tunables in force at the end (None when run without a config).
     pub tunables: Option<Tunables>,
+    /// Command authentication: keys and the persisted freshness (None: no command key).
+    pub command_auth: Option<FreshnessStats>,
 }
 
 /// The hooks the control loop calls.
@@ -91,6 +94,7 @@ pub struct Service {
     stats: ReloadStats,
     started: Option<Instant>,
     buf: Vec<Notice>,
+    freshness: Option<FreshnessKeeper>,
 }
 
 impl Default for Service {
@@ -116,7 +120,14 @@ impl Service {
             stats: ReloadStats::default(),
             started: None,
             buf: Vec::with_capacity(4),
+            freshness: None,
         }
+    }
+
+    /// Persists the command freshness after every tick (`benthic run` with a command key).
+    pub fn with_freshness(mut self, keeper: FreshnessKeeper) -> Self {
+        self.freshness = Some(keeper);
+        self
     }
 
     /// Reloads through `reload` when `trigger` fires; `tunables` are the ones running now.
@@ -203,6 +214,9 @@ impl Service {
 
     /// After the tick's frames are on the bus: READY, WATCHDOG and STATUS as due.
     pub(crate) fn after_tick(&mut self, core: &RuntimeCore, out: &StepOutput) {
+        if let Some(k) = self.freshness.as_mut() {
+            k.after_tick(core.supervisor().command_verifier());
+        }
         let wall = self.wall();
         let ready = core.supervisor().sensors_ready();
         self.buf.clear();
@@ -307,6 +321,7 @@ impl Service {
             ready_after_s: self.lifecycle.ready_at().map(|d| d.as_secs_f64()),
             reloads: self.stats,
             tunables: self.tunables.clone(),
+            command_auth: self.freshness.as_ref().map(FreshnessKeeper::stats),
         }
     }
 }

@@ -1,9 +1,10 @@
 //! The async loop of `benthic run` over the fake bus, closed around the vehicle node, on paused
 //! (virtual) tokio time: deterministic, and as fast as the CPU allows.
 use super::*;
+use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
 use crate::correction::Calibration;
 use crate::io::dbc::Codec;
-use crate::io::frame::{Decoded, MotorSetpoint, SurfaceCommand};
+use crate::io::frame::{Decoded, MotorSetpoint};
 use crate::io::socket::{FakeBusHandle, FakeOpener};
 use crate::io::values::ModeRequest;
 use crate::runtime::mission::{Mission, StartMode};
@@ -21,7 +22,15 @@ fn mission(period: Option<Duration>) -> Mission {
     Mission::new(s, period, StartMode::Flying).expect("mission")
 }
 
+fn surface_key() -> CommandKey {
+    CommandKey::from_bytes(*b"benthic-loop-key")
+}
+
 fn core(m: &Mission) -> RuntimeCore {
+    let ring = KeyRing {
+        current: surface_key(),
+        previous: None,
+    };
     let sup = m
         .supervisor(
             ControllerChoice::MpcKf,
@@ -30,7 +39,8 @@ fn core(m: &Mission) -> RuntimeCore {
             &SafetyConfig::unattended(),
             1.0,
         )
-        .expect("supervisor");
+        .expect("supervisor")
+        .with_command_auth(Verifier::new(ring, 0), 0x010);
     RuntimeCore::new(Codec::embedded().expect("codec"), sup)
 }
 
@@ -50,7 +60,8 @@ struct Seen {
 #[derive(Default)]
 struct Script {
     down: Option<(Duration, Duration)>,
-    commands: Vec<(Duration, SurfaceCommand)>,
+    /// (when, mode request), signed with the surface key as they are sent.
+    commands: Vec<(Duration, ModeRequest)>,
     until: Duration,
 }
 
@@ -66,6 +77,7 @@ async fn drive(
     let mut setpoints = Vec::new();
     let mut ticker = tokio::time::interval(Duration::from_millis(10));
     let mut up = true;
+    let mut signer = Signer::new(surface_key(), 1);
     loop {
         ticker.tick().await;
         let now = clock.now();
@@ -91,7 +103,7 @@ async fn drive(
                 break;
             }
             script.commands.remove(0);
-            if let Ok(f) = sim.codec().encode_command(&c) {
+            if let Ok(f) = sim.codec().sign_command(c, false, false, &mut signer) {
                 out.push(f);
             }
         }
@@ -233,17 +245,11 @@ async fn interface_down_and_up_reconnects_and_tracking_resumes_on_command() {
         ..RunConfig::default()
     };
     let secs = Duration::from_secs_f64;
-    let cmd = |counter, mode_request| SurfaceCommand {
-        mode_request,
-        estop: false,
-        clear_estop: false,
-        counter,
-    };
     let script = Script {
         down: Some((secs(2.0), secs(2.5))),
         commands: vec![
-            (secs(3.5), cmd(0, ModeRequest::Standby)),
-            (secs(3.6), cmd(1, ModeRequest::Track)),
+            (secs(3.5), ModeRequest::Standby),
+            (secs(3.6), ModeRequest::Track),
         ],
         until: secs(6.0),
     };

@@ -1,7 +1,9 @@
 //! `benthic vehicle-sim`: the truth model (Plant + Sensors of `src/sim`) as a CAN node. It
 //! consumes `MotorSetpoint` frames (CRC by the codec, rolling counter checked, a drive watchdog
-//! of 2.5 control periods like a real drive controller) and sends encoder, INS attitude, INS position and USBL
-//! frames when the sensors produce them, integrating the plant at 100 Hz on its own clock.
+//! of 2.5 control periods like a real drive controller), honours an EStop on the bus itself
+//! (the drive's own stop path, independent of the supervisor) and sends encoder, INS attitude,
+//! INS position and USBL frames when the sensors produce them, integrating the plant at 100 Hz
+//! on its own clock.
 //!
 //! Deviation (the closed-loop figure): truth-based, in this process, as `benthic sim` defines it
 //! — the true position against the reference sample of the same cycle. The cycle is the one the
@@ -53,6 +55,8 @@ pub struct VehicleStats {
     pub setpoints_accepted: u64,
     pub setpoints_rejected_counter: u64,
     pub setpoint_timeouts: u64,
+    /// EStops the drive itself latched (any EStop on the command id, whatever its MAC).
+    pub drive_estops: u64,
     pub statuses: u64,
     pub frames_built: u64,
     pub encoder_frames_suppressed: u64,
@@ -86,6 +90,8 @@ pub struct VehicleSim {
     guard: CounterGuard,
     last_setpoint_at: Option<Duration>,
     timed_out: bool,
+    /// The drive's own e-stop latch: tracks stopped whatever the setpoints say.
+    estop_latched: bool,
     devs: Vec<Option<Deviation>>,
     cycle_high: usize,
     last_cycle16: Option<u16>,
@@ -149,6 +155,7 @@ impl VehicleSim {
             guard: CounterGuard::default(),
             last_setpoint_at: None,
             timed_out: false,
+            estop_latched: false,
             devs: vec![None; n + 1],
             cycle_high: 0,
             last_cycle16: None,
@@ -222,7 +229,7 @@ impl VehicleSim {
             self.sensors
                 .poll(Duration::ZERO, self.plant.state(), &mut self.scratch);
         }
-        let u = if self.enabled {
+        let u = if self.enabled && !self.estop_latched {
             self.setpoint
         } else {
             WheelSpeeds::ZERO
@@ -365,8 +372,41 @@ impl VehicleSim {
         }
     }
 
+    /// Whether the drive's own e-stop is latched.
+    pub fn estop_latched(&self) -> bool {
+        self.estop_latched
+    }
+
+    /// The drive's own e-stop path: any EStop on the command id stops the tracks at once and
+    /// latches, whatever its MAC or length (the drive holds no key; a forged stop is a nuisance,
+    /// a refused one a disaster). A ClearEStop releases this latch only; the supervisor's own
+    /// latch, which needs an authenticated ClearEStop, keeps the setpoints disabled until then.
+    fn on_command(&mut self, f: &RawFrame, now: Duration, out: &mut Vec<RawFrame>) {
+        if self.codec.estop_asserted(f) {
+            if !self.estop_latched {
+                self.advance(now, out);
+                self.estop_latched = true;
+                self.stats.drive_estops += 1;
+                tracing::warn!("vehicle-sim: EStop on the bus: drive stopped and latched");
+            }
+            return;
+        }
+        if self.estop_latched
+            && let Ok(Decoded::Command(c)) = self.codec.decode(f, now)
+            && c.clear_estop
+        {
+            self.advance(now, out);
+            self.estop_latched = false;
+            tracing::info!("vehicle-sim: ClearEStop: drive latch released");
+        }
+    }
+
     /// A frame received at `now` (after [`Self::advance`] to `now`).
     pub fn on_frame(&mut self, f: &RawFrame, now: Duration, out: &mut Vec<RawFrame>) {
+        if f.id == self.codec.command_id() {
+            self.on_command(f, now, out);
+            return;
+        }
         if self.codec.kind_of(f.id).is_none() {
             return;
         }

@@ -158,3 +158,70 @@ fn deviation_comes_from_status_cycles_and_unwraps_the_16_bit_counter() {
     assert_eq!(v.unwrap_cycle(65_535), 65_535);
     assert_eq!(v.unwrap_cycle(2), 65_538);
 }
+
+/// The drive's own e-stop: an EStop on the bus (even one whose MAC does not verify, even a
+/// one-byte frame) stops the tracks at once while the supervisor still sends enabled
+/// setpoints; a ClearEStop releases the drive's latch.
+#[test]
+fn the_drive_stops_on_any_estop_on_the_bus_and_a_clear_releases_it() {
+    use crate::io::frame::SurfaceCommand;
+    use crate::io::values::ModeRequest;
+    let mut v = sim(VehicleConfig::default());
+    let c = ManualClock::default();
+    let mut out = Vec::new();
+    let mut k = 0u8;
+    let mut drive = |v: &mut VehicleSim, out: &mut Vec<RawFrame>, ticks: usize| {
+        for _ in 0..ticks {
+            let sp = setpoint(v, k, 2.5, true);
+            k = (k + 1) % 16;
+            v.on_frame(&sp, c.now(), out);
+            run(v, &c, Duration::from_millis(100), out);
+        }
+    };
+    drive(&mut v, &mut out, 5);
+    assert!(left_speeds(&v, &out).last().is_some_and(|s| *s > 2.0));
+    let forged = v
+        .codec()
+        .encode_command(&SurfaceCommand {
+            mode_request: ModeRequest::None,
+            estop: true,
+            clear_estop: false,
+            freshness_low: 7,
+            mac: 0xdead_beef,
+        })
+        .expect("encodes");
+    v.on_frame(&forged, c.now(), &mut out);
+    assert!(v.estop_latched());
+    let before = v.plant().state().wheels.left_rad_s;
+    out.clear();
+    drive(&mut v, &mut out, 1);
+    let w = v.plant().state().wheels.left_rad_s;
+    assert!(w < before - 0.1, "braking at once: {before} -> {w}");
+    // the actuator ramps the tracks down at its rate limit
+    drive(&mut v, &mut out, 30);
+    let w = v.plant().state().wheels.left_rad_s;
+    assert!(w.abs() < 0.05, "stopped despite enabled setpoints: {w}");
+    let clear = v
+        .codec()
+        .encode_command(&SurfaceCommand {
+            mode_request: ModeRequest::None,
+            estop: false,
+            clear_estop: true,
+            freshness_low: 8,
+            mac: 0,
+        })
+        .expect("encodes");
+    v.on_frame(&clear, c.now(), &mut out);
+    assert!(!v.estop_latched());
+    out.clear();
+    drive(&mut v, &mut out, 30);
+    assert!(
+        left_speeds(&v, &out).last().is_some_and(|s| *s > 2.0),
+        "released"
+    );
+    // `cansend can0 010#10`: one byte with the EStop bit
+    let short = RawFrame::new(0x010, &[0x10]).expect("frame");
+    v.on_frame(&short, c.now(), &mut out);
+    assert!(v.estop_latched());
+    assert_eq!(v.stats().drive_estops, 2);
+}

@@ -48,7 +48,6 @@ impl Supervisor {
         new_est.validate()?;
         let mut new_safety = safety.clone();
         new_safety.start = self.safety_start;
-        new_safety.counter_max_delta = self.counter_max_delta;
         new_safety.validate()?;
         let period_s = self.cfg.period.as_secs_f64();
         if new_safety.command_max_age_s < period_s {

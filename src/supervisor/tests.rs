@@ -1,8 +1,9 @@
 //! Safety reactions of the supervisor core, closed around the truth-model plant and sensors at
 //! 10 Hz (deterministic: simulated time only).
 use super::*;
+use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
 use crate::inputs::SensorInput;
-use crate::io::frame::SurfaceCommand;
+use crate::io::frame::{SurfaceCommand, command_byte};
 use crate::io::values::ModeRequest;
 use crate::safety::StartPolicy;
 use crate::scenario::Scenario;
@@ -10,6 +11,19 @@ use crate::sim::plant::Plant;
 use crate::sim::sensors::Sensors;
 
 const PERIOD: Duration = Duration::from_millis(100);
+const COMMAND_ID: u16 = 0x010;
+
+fn surface_key() -> CommandKey {
+    CommandKey::from_bytes(*b"benthic-test-key")
+}
+
+fn authenticated(sup: Supervisor) -> Supervisor {
+    let ring = KeyRing {
+        current: surface_key(),
+        previous: None,
+    };
+    sup.with_command_auth(Verifier::new(ring, 0), COMMAND_ID)
+}
 const SUB: Duration = Duration::from_millis(10);
 
 struct Rig {
@@ -18,7 +32,8 @@ struct Rig {
     sensors: Sensors,
     now: Duration,
     inbox: Vec<Stamped>,
-    counter: u8,
+    /// The surface's signer (the supervisor holds the same key).
+    signer: Signer,
     /// Every input handed to the supervisor.
     delivered: Vec<Stamped>,
 }
@@ -57,7 +72,7 @@ fn rig_with(controller: ControllerChoice, safety: Option<SafetyConfig>) -> Rig {
     let s = scenario();
     let reference = s.reference().expect("reference");
     let u0 = reference.input(0);
-    let mut sup = supervisor(controller);
+    let mut sup = authenticated(supervisor(controller));
     if let Some(c) = safety {
         sup = sup.with_safety(&c).expect("valid safety");
     }
@@ -83,7 +98,7 @@ fn rig_with(controller: ControllerChoice, safety: Option<SafetyConfig>) -> Rig {
         sensors,
         now: Duration::ZERO,
         inbox,
-        counter: 0,
+        signer: Signer::new(surface_key(), 1),
         delivered: Vec::new(),
     }
 }
@@ -95,17 +110,34 @@ impl Rig {
         estop: bool,
         clear_estop: bool,
     ) -> StampedCommand {
-        let c = StampedCommand {
+        let a = self
+            .signer
+            .sign(COMMAND_ID, command_byte(mode_request, estop, clear_estop));
+        StampedCommand {
             received_at: self.now,
             command: SurfaceCommand {
                 mode_request,
                 estop,
                 clear_estop,
-                counter: self.counter,
+                freshness_low: a.freshness_low,
+                mac: a.mac,
             },
-        };
-        self.counter = (self.counter + 1) % 16;
-        c
+        }
+    }
+
+    /// A command as an attacker without the key makes it: the next freshness value, any MAC.
+    fn forged(&self, mode_request: ModeRequest, estop: bool, clear_estop: bool) -> StampedCommand {
+        let f = self.signer.next_freshness();
+        StampedCommand {
+            received_at: self.now,
+            command: SurfaceCommand {
+                mode_request,
+                estop,
+                clear_estop,
+                freshness_low: (f & crate::auth::FRESHNESS_MASK) as u32,
+                mac: 0x5eed_f00d,
+            },
+        }
     }
 
     /// One control tick with `commands`, then one period of plant and sensors; `keep` filters
@@ -297,31 +329,94 @@ fn estop_zeroes_at_the_next_tick_latches_and_clears_by_command() {
 }
 
 #[test]
-fn repeated_stale_and_old_commands_are_ignored() {
+fn replayed_forged_and_old_commands_are_ignored() {
     let mut r = rig(None);
     r.run(40);
     let ok = r.command(ModeRequest::None, false, false);
     r.tick(&[ok], &all);
-    let mut repeat = ok;
-    repeat.received_at = r.now;
-    repeat.command.estop = true;
-    let mut back = repeat;
-    back.command.counter = (ok.command.counter + 15) % 16;
-    let out = r.tick(&[repeat], &all);
-    assert_eq!(out.mode, Mode::Tracking, "repeated counter ignored");
-    // A stale counter resynchronises the guard (see CounterGuard), so it is sent alone.
-    let out = r.tick(&[back], &all);
-    assert_eq!(out.mode, Mode::Tracking, "stale counter ignored");
-    let mut old = r.command(ModeRequest::None, true, false);
-    old.command.counter = (back.command.counter + 1) % 16;
+    let mut replayed = ok;
+    replayed.received_at = r.now;
+    let out = r.tick(&[replayed], &all);
+    assert_eq!(out.mode, Mode::Tracking, "replayed command ignored");
+    // a Hold that is not authentic: the forgery moves nothing, the real next one counts
+    let forged = r.forged(ModeRequest::Hold, false, false);
+    assert_eq!(r.tick(&[forged], &all).mode, Mode::Tracking, "forged Hold");
+    // a bit flipped on the way: the MAC covers what is acted on
+    let mut flipped = r.command(ModeRequest::None, false, false);
+    flipped.command.mode_request = ModeRequest::Stop;
+    assert_eq!(r.tick(&[flipped], &all).mode, Mode::Tracking, "altered");
+    let mut old = r.command(ModeRequest::Hold, false, false);
     old.received_at = r.now.saturating_sub(Duration::from_secs(3));
     let out = r.tick(&[old], &all);
     assert_eq!(out.mode, Mode::Tracking, "3 s old command ignored");
     let c = r.sup.command_counters();
+    assert_eq!((c.accepted, c.replayed, c.bad_mac, c.too_old), (1, 1, 2, 1));
+}
+
+/// The three attacks of issue 15 on the unauthenticated path, on the real core: after an
+/// EStop a forged Track+ClearEStop cleared it; a forged Track started a mission; forged frames
+/// sent ahead of the real ones suppressed them (an EStop included).
+#[test]
+fn forgeries_neither_clear_an_estop_nor_start_a_mission_nor_suppress_real_commands() {
+    let mut r = rig(Some(SafetyConfig::default()));
+    r.run(5);
+    let forged = r.forged(ModeRequest::Track, false, false);
+    assert_eq!(r.tick(&[forged], &all).mode, Mode::Standby, "forged Track");
+    let c = r.command(ModeRequest::Track, false, false);
+    assert_eq!(r.tick(&[c], &all).mode, Mode::Tracking);
+    let e = r.command(ModeRequest::None, true, false);
+    assert_eq!(r.tick(&[e], &all).mode, Mode::Fault);
+    let forged = r.forged(ModeRequest::Track, false, true);
+    let out = r.tick(&[forged], &all);
+    assert_eq!(out.mode, Mode::Fault, "forged Track+ClearEStop");
+    assert!(is_zero(out.setpoints) && r.sup.estop_latched());
+    // forged frames ahead of each real one: the real ones still pass
+    for _ in 0..5 {
+        let f = r.forged(ModeRequest::Stop, false, false);
+        let real = r.command(ModeRequest::None, false, false);
+        r.tick(&[f, real], &all);
+    }
+    let clear = r.command(ModeRequest::None, false, true);
     assert_eq!(
-        (c.accepted, c.repeated, c.stale_counter, c.too_old),
-        (1, 1, 1, 1)
+        r.tick(&[clear], &all).mode,
+        Mode::Standby,
+        "real ClearEStop"
     );
+    let c = r.command(ModeRequest::Track, false, false);
+    assert_eq!(r.tick(&[c], &all).mode, Mode::Tracking, "real Track");
+    let c = r.sup.command_counters();
+    assert_eq!((c.bad_mac, c.estops, c.estops_unauthenticated), (7, 1, 0));
+    // Track, EStop, the five real keep-alives, ClearEStop, Track
+    assert_eq!(c.accepted, 9);
+}
+
+#[test]
+fn an_estop_is_honoured_whatever_its_mac_and_without_a_key() {
+    let mut r = rig(None);
+    r.run(20);
+    let forged = r.forged(ModeRequest::None, true, false);
+    let out = r.tick(&[forged], &all);
+    assert_eq!(out.mode, Mode::Fault, "an EStop with a bad MAC stops");
+    assert!(is_zero(out.setpoints) && !out.drive_enabled);
+    let c = r.sup.command_counters();
+    assert_eq!((c.estops, c.estops_unauthenticated, c.bad_mac), (1, 1, 1));
+    // no key at all: Track refused (no_key), EStop honoured
+    let mut r = rig(Some(SafetyConfig::default()));
+    r.sup = std::mem::replace(&mut r.sup, dummy())
+        .with_command_auth(Verifier::without_key(), COMMAND_ID);
+    r.run(5);
+    let t = r.command(ModeRequest::Track, false, false);
+    assert_eq!(r.tick(&[t], &all).mode, Mode::Standby);
+    let e = r.command(ModeRequest::None, true, false);
+    assert_eq!(r.tick(&[e], &all).mode, Mode::Fault);
+    let c = r.sup.command_counters();
+    assert_eq!((c.no_key, c.estops, c.accepted), (2, 1, 0));
+    // an undecodable EStop (the core saw the bit on a frame it could not decode)
+    let mut r = rig(None);
+    r.run(20);
+    r.sup.undecodable_estop();
+    assert_eq!(r.tick(&[], &all).mode, Mode::Fault);
+    assert_eq!(r.sup.command_counters().estops_unauthenticated, 1);
 }
 
 #[test]
@@ -378,8 +473,8 @@ fn link_loss_finishes_the_segment_then_holds_and_track_resumes() {
         (Mode::Standby, frozen),
         "route clock paused"
     );
-    // The restarted surface sender is accepted from its first frame (counter reset).
-    r.counter = 9;
+    // The surface sender resumes with its next freshness value (it never reuses one).
+    r.signer = Signer::new(surface_key(), r.signer.next_freshness() + 40);
     let c = r.command(ModeRequest::Track, false, false);
     let out = r.tick(&[c], &all);
     assert_eq!((out.mode, out.cycle), (Mode::Tracking, frozen));

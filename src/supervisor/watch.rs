@@ -1,14 +1,16 @@
 //! The supervisor's watchdogs (sensor, position-fix and surface-link silence, on the times passed
-//! into `step`) and its gate for surface commands (rolling counter, age).
+//! into `step`) and its gate for surface commands (authentication, freshness, age).
 
+use crate::auth::{Refusal, Verdict, Verifier};
 use crate::inputs::Track;
-use crate::io::frame::{CounterGuard, SurfaceCommand};
+use crate::io::frame::SurfaceCommand;
 use crate::io::values::ModeRequest;
 use crate::safety::{CommandEvents, SafetyConfig};
 use serde::Serialize;
 use std::time::Duration;
 
-/// A surface command stamped with its arrival time (CRC already checked by the codec).
+/// A surface command stamped with its arrival time (DLC and ranges checked by the codec; the
+/// MAC and freshness by the supervisor's gate).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StampedCommand {
     pub received_at: Duration,
@@ -18,15 +20,28 @@ pub struct StampedCommand {
 /// What the supervisor did with surface commands.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct CommandCounters {
+    /// Authentic, fresh and young enough: acted on.
     pub accepted: u64,
-    pub repeated: u64,
-    /// Counter went backwards (a delayed or replayed frame).
-    pub stale_counter: u64,
-    pub jumped: u64,
+    /// Refused: no command key is configured.
+    pub no_key: u64,
+    /// Refused: the MAC does not verify (forged, corrupted, another key).
+    pub bad_mac: u64,
+    /// Refused: authentic but not newer than the last accepted (replayed or delayed).
+    pub replayed: u64,
     /// Older than `command_max_age_s` when its tick came.
     pub too_old: u64,
+    /// EStops honoured, authenticated or not.
     pub estops: u64,
+    /// Of `estops`: honoured although refused (or undecodable).
+    pub estops_unauthenticated: u64,
     pub link_losses: u64,
+}
+
+impl CommandCounters {
+    /// Commands refused by the authentication.
+    pub fn refused(&self) -> u64 {
+        self.no_key + self.bad_mac + self.replayed
+    }
 }
 
 /// Ages of the watched inputs at one tick, as booleans for the mode machine.
@@ -139,9 +154,13 @@ impl Watchdogs {
     }
 }
 
-/// Rolling-counter and age check of surface commands, folding the accepted ones of a tick.
+/// Authentication and age check of surface commands, folding the accepted ones of a tick.
+/// An EStop is honoured whatever its MAC or freshness (a forged stop is a nuisance, a refused
+/// one a disaster); everything else needs an authentic, fresh command.
 pub(crate) struct CommandGate {
-    guard: CounterGuard,
+    verifier: Verifier,
+    /// The identifier the MAC covers (the contract's SurfaceCommand id).
+    command_id: u16,
     max_age: Duration,
     counters: CommandCounters,
 }
@@ -149,26 +168,54 @@ pub(crate) struct CommandGate {
 impl CommandGate {
     pub fn new(cfg: &SafetyConfig) -> Self {
         Self {
-            // `validate` keeps the delta in 1..=7, the only values `CounterGuard::new` rejects.
-            guard: CounterGuard::new(cfg.counter_max_delta).unwrap_or_default(),
+            verifier: Verifier::without_key(),
+            command_id: 0x010,
             max_age: secs(cfg.command_max_age_s),
             counters: CommandCounters::default(),
         }
+    }
+
+    /// Replaces the verifier (a key ring and the persisted freshness).
+    pub fn set_verifier(&mut self, verifier: Verifier, command_id: u16) {
+        self.verifier = verifier;
+        self.command_id = command_id;
+    }
+
+    pub fn verifier(&self) -> &Verifier {
+        &self.verifier
     }
 
     pub fn counters(&self) -> CommandCounters {
         self.counters
     }
 
-    /// A new `command_max_age_s` (a reload); the rolling-counter state is kept.
+    /// A new `command_max_age_s` (a reload); the freshness reference is kept.
     pub fn set_max_age(&mut self, cfg: &SafetyConfig) {
         self.max_age = secs(cfg.command_max_age_s);
     }
 
-    /// After a link loss a restarted surface sender must be accepted from its first frame.
+    /// Counts a link loss. The freshness reference is kept: a restarted surface sender
+    /// resumes above its own persisted reservation, so nothing needs resetting.
     pub fn link_lost(&mut self) {
         self.counters.link_losses += 1;
-        self.guard.reset();
+    }
+
+    fn refused(&mut self, r: Refusal, estop: bool) {
+        let c = &mut self.counters;
+        match r {
+            Refusal::NoKey => c.no_key += 1,
+            Refusal::BadMac => c.bad_mac += 1,
+            Refusal::Replayed { .. } => c.replayed += 1,
+        }
+        let refused = c.no_key + c.bad_mac + c.replayed;
+        if crate::ratelimit::power_of_two_due(refused) {
+            tracing::warn!(
+                reason = %r,
+                estop_honoured = estop,
+                refused,
+                "surface command refused"
+            );
+        }
     }
 
     /// Checks `commands` in arrival order; the accepted ones refresh the link watchdog.
@@ -180,12 +227,17 @@ impl CommandGate {
     ) -> CommandEvents {
         let mut ev = CommandEvents::default();
         for c in commands {
-            let before = self.guard.stats();
-            if self.guard.check(c.command.counter).is_err() {
-                let after = self.guard.stats();
-                self.counters.repeated += after.repeated - before.repeated;
-                self.counters.stale_counter += after.stale - before.stale;
-                self.counters.jumped += after.jumped - before.jumped;
+            let cmd = c.command;
+            if cmd.estop {
+                self.counters.estops += 1;
+                ev.estop = true;
+            }
+            if let Verdict::Refused(r) = self.verifier.check(self.command_id, &cmd.authenticated())
+            {
+                if cmd.estop {
+                    self.counters.estops_unauthenticated += 1;
+                }
+                self.refused(r, cmd.estop);
                 continue;
             }
             let age = now.saturating_sub(c.received_at);
@@ -196,11 +248,7 @@ impl CommandGate {
             }
             self.counters.accepted += 1;
             watch.saw_command(c.received_at);
-            let cmd = c.command;
-            if cmd.estop {
-                self.counters.estops += 1;
-                ev.estop = true;
-            } else if cmd.clear_estop {
+            if cmd.clear_estop && !cmd.estop {
                 ev.clear_estop = true;
             }
             if cmd.mode_request != ModeRequest::None {
@@ -208,6 +256,14 @@ impl CommandGate {
             }
         }
         ev
+    }
+
+    /// Counts an EStop on the command id that could not be decoded (wrong length,
+    /// out-of-range signal); the caller honours it.
+    pub fn undecodable_estop(&mut self) {
+        self.counters.estops += 1;
+        self.counters.estops_unauthenticated += 1;
+        tracing::warn!("undecodable surface command with EStop asserted: honoured");
     }
 }
 

@@ -175,8 +175,27 @@ fn stale_parts_of_an_older_run_are_not_read_as_part_of_a_new_one() {
     );
     let (code, stderr) = check(&r);
     assert_eq!(code, Some(0), "{stderr}");
-    // A new run under the same name, in one part: r-0001.mcap… are stale.
-    record(&r, &["--scenario", "case1", "--seed", "3"]);
+    // A new run under the same name is refused (the file and its stale parts exist)...
+    let again = benthic()
+        .args([
+            "sim",
+            "--record",
+            p(&r),
+            "--scenario",
+            "case1",
+            "--seed",
+            "3",
+        ])
+        .output()
+        .expect("sim");
+    assert_eq!(again.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        err.contains("r-0001.mcap already exists (a part of an older recording"),
+        "{err}"
+    );
+    // ... unless forced, in one part: r-0001.mcap… are stale.
+    record(&r, &["--scenario", "case1", "--seed", "3", "--force"]);
     let (code, stderr) = check(&r);
     assert_eq!(code, Some(0), "{stderr}");
     assert!(

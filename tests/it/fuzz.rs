@@ -9,7 +9,7 @@
 use benthic::calibrate::{InputKind, parse_log};
 use benthic::correction::Calibration;
 use benthic::inputs::{SensorInput, Track};
-use benthic::io::dbc::{Codec, MessageKind};
+use benthic::io::dbc::Codec;
 use benthic::io::frame::{
     Decoded, FaultBits, ModeRequest, RawFrame, SupervisorStatus, SurfaceCommand,
 };
@@ -114,6 +114,10 @@ impl Rig {
         s.mpc.nc = 10;
         let m = Mission::new(s, Some(Duration::from_millis(100)), StartMode::Flying).unwrap();
         let cal = Calibration::paper_2024();
+        let ring = benthic::auth::KeyRing {
+            current: benthic::auth::CommandKey::from_bytes(*b"fuzz-command-key"),
+            previous: None,
+        };
         let sup = m
             .supervisor(
                 ControllerChoice::MpcAkf,
@@ -122,7 +126,8 @@ impl Rig {
                 &SafetyConfig::unattended(),
                 1.0,
             )
-            .unwrap();
+            .unwrap()
+            .with_command_auth(benthic::auth::Verifier::new(ring, 0), 0x010);
         let launch = m.launch_setpoints(&cal, true);
         Self {
             period: m.period(),
@@ -208,12 +213,9 @@ fn setpoint_limit(core: &RuntimeCore) -> f64 {
 /// The stops garbage on the bus may legitimately cause: frames the codec accepts carry values a
 /// real node could send (encoder speeds the drive does not follow, a command with a valid CRC
 /// and counter). Anything else (a timeout, a solver failure, an invalid estimate) is a bug.
-const GARBAGE_CAN_CAUSE: [StopReason; 4] = [
-    StopReason::DriveUnresponsive,
-    StopReason::EStop,
-    StopReason::Hold,
-    StopReason::OperatorStop,
-];
+/// An EStop is honoured from any frame on the command id with its bit set; every other
+/// operator stop needs a MAC garbage cannot forge.
+const GARBAGE_CAN_CAUSE: [StopReason; 2] = [StopReason::DriveUnresponsive, StopReason::EStop];
 
 /// What every tick under garbage must satisfy: a setpoint within the controller's limit after
 /// correction (not just the frame's ±30, which the core clamps to anyway), a status frame, no
@@ -248,10 +250,14 @@ fn check_tick(core: &RuntimeCore, t: &Tick, limit: f64) -> Result<(), TestCaseEr
             GARBAGE_CAN_CAUSE.contains(&why),
             "garbage stopped the vehicle with {why:?}"
         );
-        // An operator's stop needs a command that passed the CRC (1 in 256 random payloads).
         prop_assert!(
-            why == StopReason::DriveUnresponsive || core.stats().commands > 0,
-            "{why:?} without a command"
+            why == StopReason::DriveUnresponsive || core.supervisor().command_counters().estops > 0,
+            "{why:?} without an EStop"
+        );
+        prop_assert_eq!(
+            core.supervisor().command_counters().accepted,
+            0,
+            "a forgery passed"
         );
     } else {
         prop_assert_eq!(t.out.mode, Mode::Tracking);
@@ -259,40 +265,41 @@ fn check_tick(core: &RuntimeCore, t: &Tick, limit: f64) -> Result<(), TestCaseEr
     Ok(())
 }
 
-/// A contract frame the codec must refuse: a sensor or command frame with a DLC other than
-/// its message's, or an e-stop command with the right DLC and a wrong CRC.
+/// A contract frame that must change nothing: a sensor or command frame with a DLC other than
+/// its message's (EStop bit clear: an EStop is honoured even undecodable), or a well-formed
+/// command other than EStop whose MAC was not made with the key (a forgery).
 fn refused_frame() -> impl Strategy<Value = RawFrame> {
     (
         prop::sample::select(vec![0x010u16, 0x100, 0x101, 0x110, 0x111, 0x120]),
         prop::array::uniform8(any::<u8>()),
         0u8..=8,
         any::<bool>(),
-        (0u8..16, 1u8..=255),
+        (1usize..5, any::<bool>(), 0u32..(1 << 24), any::<u32>()),
     )
-        .prop_map(|(id, data, len, bad_crc, (counter, flip))| {
-            CODEC.with(|c| {
-                if id == 0x010 && bad_crc {
-                    let cmd = SurfaceCommand {
-                        mode_request: ModeRequest::None,
-                        estop: true,
-                        clear_estop: false,
-                        counter,
-                    };
-                    let mut f = c.encode_command(&cmd).expect("encodes");
-                    let at = c
-                        .message(MessageKind::SurfaceCommand)
-                        .crc_byte
-                        .expect("protected");
-                    f.data[at] ^= flip;
-                    return f;
-                }
-                let dlc = c.message(c.kind_of(id).expect("a contract id")).dlc;
-                let len = if len == dlc { (len + 1) % 9 } else { len };
-                let mut f = RawFrame::new(id, &data[..usize::from(len)]).expect("valid");
-                f.data = data;
-                f
-            })
-        })
+        .prop_map(
+            |(id, mut data, len, forged, (mode, clear, freshness_low, mac))| {
+                CODEC.with(|c| {
+                    if id == 0x010 && forged {
+                        let cmd = SurfaceCommand {
+                            mode_request: ModeRequest::ALL[mode],
+                            estop: false,
+                            clear_estop: clear,
+                            freshness_low,
+                            mac,
+                        };
+                        return c.encode_command(&cmd).expect("encodes");
+                    }
+                    if id == 0x010 {
+                        data[0] &= !0x10;
+                    }
+                    let dlc = c.message(c.kind_of(id).expect("a contract id")).dlc;
+                    let len = if len == dlc { (len + 1) % 9 } else { len };
+                    let mut f = RawFrame::new(id, &data[..usize::from(len)]).expect("valid");
+                    f.data = data;
+                    f
+                })
+            },
+        )
 }
 
 proptest! {
@@ -324,9 +331,9 @@ proptest! {
         prop_assert_eq!(ticked, (bursts.len() as u64).div_ceil(10));
     }
 
-    /// Contract frames the codec refuses (wrong DLC, a corrupt-CRC e-stop) never change what
-    /// the supervisor does: it stays in Tracking and sends bit-identical setpoints to a run
-    /// without them; each one is counted as rejected.
+    /// Contract frames that are refused (wrong DLC, a forged command) never change what the
+    /// supervisor does: it stays in Tracking and sends bit-identical setpoints to a run
+    /// without them; each one is counted as rejected (codec) or refused (MAC).
     #[test]
     fn fuzz_refused_contract_frames_keep_tracking_with_identical_setpoints(
         bursts in prop::collection::vec(prop::collection::vec(refused_frame(), 0..6), 40),
@@ -336,8 +343,13 @@ proptest! {
             clean.step(&[]);
             noisy.step(&[]);
         }
-        let rejected = noisy.core.stats().rejected;
-        for burst in &bursts {
+        let refused = |r: &Rig| {
+            r.core.stats().rejected + r.core.supervisor().command_counters().refused()
+        };
+        let rejected = refused(&noisy);
+        // the bursts, then one more tick period: commands are judged at the tick after them
+        let quiet = vec![Vec::new(); 2];
+        for burst in bursts.iter().chain(&quiet) {
             for _ in 0..5 {
                 let a = clean.step_tick(&[]);
                 let b = noisy.step_tick(burst);
@@ -350,7 +362,7 @@ proptest! {
             }
         }
         let sent: usize = bursts.iter().map(Vec::len).sum();
-        prop_assert_eq!(noisy.core.stats().rejected - rejected, 5 * sent as u64);
+        prop_assert_eq!(refused(&noisy) - rejected, 5 * sent as u64);
         prop_assert_eq!(noisy.core.stats().encode_failures, 0);
     }
 

@@ -12,4 +12,5 @@ mod python_env;
 mod record;
 mod record_python;
 mod replan;
+mod security;
 mod systemd;

@@ -277,6 +277,7 @@ fn a_candump_log_replays_with_ticks_from_its_setpoint_lines() {
         Duration::from_secs(1_700_000_000),
         1.0,
         Box::new(ManualClock::default()),
+        false,
     )
     .expect("create");
     lp.run(&mut rec);

@@ -337,6 +337,16 @@ pub fn status_mode_of(f: &RawFrame) -> Option<StatusMode> {
     }
 }
 
+/// The wheel speed an encoder frame reports.
+pub fn encoder_speed_of(f: &RawFrame) -> Option<f64> {
+    match codec().decode(f, Duration::ZERO) {
+        Ok(Decoded::Sensor(benthic::inputs::SensorInput::Encoder {
+            wheel_speed_rad_s, ..
+        })) => Some(wheel_speed_rad_s),
+        _ => None,
+    }
+}
+
 pub fn is_zero(s: &MotorSetpoint) -> bool {
     s.left_rad_s == 0.0 && s.right_rad_s == 0.0 && !s.enable
 }
@@ -345,17 +355,90 @@ pub fn tracking(s: &Seen) -> bool {
     setpoint_of(&s.frame).is_some_and(|sp| sp.enable && sp.left_rad_s > 0.5)
 }
 
-/// Sends frames from the test, as the surface (or a misbehaving node) would.
+/// The command key of the `run` processes on one interface (made once per test process by
+/// the real `benthic keygen`), their state directory, and the test surface's own freshness.
+pub struct Keys {
+    pub key: std::path::PathBuf,
+    pub state_dir: std::path::PathBuf,
+    pub sender_state: std::path::PathBuf,
+}
+
+pub fn keys_for(iface: &str) -> Keys {
+    let dir =
+        std::env::temp_dir().join(format!("benthic-vcan-keys-{iface}-{}", std::process::id()));
+    let k = Keys {
+        key: dir.join("command.key"),
+        state_dir: dir.join("state"),
+        sender_state: dir.join("surface.json"),
+    };
+    if !k.key.exists() {
+        std::fs::create_dir_all(&dir).expect("key dir");
+        let out = Command::new(BIN)
+            .arg("keygen")
+            .arg(&k.key)
+            .output()
+            .expect("benthic keygen runs");
+        assert!(
+            out.status.success(),
+            "benthic keygen: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    k
+}
+
+/// `benthic command ACTION` on `iface` with the interface's key, continuing the test surface's
+/// freshness (its state file); returns the tool's JSON line.
+pub fn send_command(iface: &str, action: &str) -> Value {
+    let k = keys_for(iface);
+    let out = Command::new(BIN)
+        .args(["command", action, "--iface", iface, "--key"])
+        .arg(&k.key)
+        .arg("--state")
+        .arg(&k.sender_state)
+        .output()
+        .expect("benthic command runs");
+    assert!(
+        out.status.success(),
+        "benthic command {action}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("JSON line")
+}
+
+/// `run`'s flags for the interface's key and state directory.
+pub fn key_args(iface: &str) -> Vec<String> {
+    let k = keys_for(iface);
+    vec![
+        "--command-key".into(),
+        k.key.display().to_string(),
+        "--state-dir".into(),
+        k.state_dir.display().to_string(),
+    ]
+}
+
+/// Sends frames from the test, as the surface (or a misbehaving node) would: commands signed
+/// with the interface's key, freshness kept in its own state file (never reused).
 pub struct Surface {
     sock: CanSocket,
     codec: Codec,
+    signer: std::cell::RefCell<benthic::auth::Signer>,
 }
 
 impl Surface {
     pub fn open(iface: &str) -> Self {
+        let k = keys_for(iface);
+        let ring = benthic::auth::load_key_ring(&k.key).expect("key file");
+        let mut st = benthic::auth::load_state(&k.sender_state)
+            .expect("surface state")
+            .unwrap_or_default();
+        let next = st.ceiling + 1;
+        st.ceiling += 100_000;
+        benthic::auth::save_state(&k.sender_state, &st).expect("surface state saved");
         Self {
             sock: CanSocket::open(iface).expect("surface socket"),
             codec: codec(),
+            signer: std::cell::RefCell::new(benthic::auth::Signer::new(ring.current, next)),
         }
     }
 
@@ -365,13 +448,23 @@ impl Surface {
         SystemTime::now()
     }
 
-    pub fn command(&self, counter: u8, req: ModeRequest, estop: bool, clear: bool) -> RawFrame {
+    /// An authentic command (the next freshness value, signed).
+    pub fn command(&self, req: ModeRequest, estop: bool, clear: bool) -> RawFrame {
+        self.codec
+            .sign_command(req, estop, clear, &mut self.signer.borrow_mut())
+            .expect("encodes")
+    }
+
+    /// A forged command: the next freshness value and a MAC not made with the key.
+    pub fn forged(&self, req: ModeRequest, estop: bool, clear: bool) -> RawFrame {
+        let f = self.signer.borrow().next_freshness();
         self.codec
             .encode_command(&SurfaceCommand {
                 mode_request: req,
                 estop,
                 clear_estop: clear,
-                counter,
+                freshness_low: (f & benthic::auth::FRESHNESS_MASK) as u32,
+                mac: 0x0bad_c0de,
             })
             .expect("encodes")
     }
@@ -415,6 +508,11 @@ pub fn loop_10hz(
     v.extend(args(extra_vehicle));
     let vehicle = Proc::spawn("vehicle-sim", &v);
     std::thread::sleep(Duration::from_millis(200));
+    (run_10hz(iface, k, safety), vehicle)
+}
+
+/// `run` as [`loop_10hz`] starts it (with the interface's command key), e.g. to restart it.
+pub fn run_10hz(iface: &str, k: &str, safety: Option<&str>) -> Proc {
     let mut r = args(&[
         "run",
         "--iface",
@@ -427,9 +525,9 @@ pub fn loop_10hz(
         "--max-duration-s",
         "200",
     ]);
+    r.extend(key_args(iface));
     if let Some(f) = safety {
         r.extend(args(&["--safety", f]));
     }
-    let run = Proc::spawn("run", &r);
-    (run, vehicle)
+    Proc::spawn("run", &r)
 }

@@ -30,7 +30,7 @@ fn message_table_ids_dlc_cycle_times() {
     let c = codec();
     let ms = |v| Some(Duration::from_millis(v));
     let want = [
-        (MessageKind::SurfaceCommand, 0x010, 3, ms(100), "SURFACE"),
+        (MessageKind::SurfaceCommand, 0x010, 8, ms(100), "SURFACE"),
         (MessageKind::MotorSetpoint, 0x020, 6, ms(100), "SUPERVISOR"),
         (MessageKind::TrackEncoderLeft, 0x100, 6, ms(20), "TRACK_L"),
         (MessageKind::TrackEncoderRight, 0x101, 6, ms(20), "TRACK_R"),
@@ -58,7 +58,11 @@ fn message_table_ids_dlc_cycle_times() {
         assert_eq!(names, kind.signal_names(), "{kind:?}");
     }
     assert_eq!(c.kind_of(0x7FF), None);
-    assert_eq!(c.message(MessageKind::SurfaceCommand).crc_byte, Some(2));
+    assert_eq!(
+        c.message(MessageKind::SurfaceCommand).crc_byte,
+        None,
+        "a MAC"
+    );
     assert_eq!(c.message(MessageKind::MotorSetpoint).crc_byte, Some(5));
     assert_eq!(c.message(MessageKind::InsPosition).crc_byte, None);
 }
@@ -205,14 +209,14 @@ fn rejects_layout_errors() {
         ),
         "{e}"
     );
-    let e = edited("SurfaceCommand: 3 SURFACE", "SurfaceCommand: 2 SURFACE").unwrap_err();
+    let e = edited("SurfaceCommand: 8 SURFACE", "SurfaceCommand: 7 SURFACE").unwrap_err();
     assert!(
         matches!(
             e,
             DbcError::OutsideFrame {
-                signal: "Crc",
-                end_bit: 24,
-                dlc: 2,
+                signal: "Mac",
+                end_bit: 64,
+                dlc: 7,
                 ..
             }
         ),
@@ -286,8 +290,8 @@ fn rejects_ranges_off_grid_or_not_representable() {
 #[test]
 fn rejects_bad_counter_or_crc_shape() {
     let e = edited(
-        "Counter : 8|4@1+ (1,0) [0|15]",
-        "Counter : 8|5@1+ (1,0) [0|31]",
+        "Counter : 32|4@1+ (1,0) [0|15]",
+        "Counter : 32|4@1+ (1,0) [0|14]",
     )
     .unwrap_err();
     assert!(
@@ -300,18 +304,44 @@ fn rejects_bad_counter_or_crc_shape() {
         ),
         "{e}"
     );
-    let e = edited("Crc : 16|8@1+", "Crc : 15|8@1+").unwrap_err();
+    let e = edited("Crc : 40|8@1+", "Crc : 39|8@1+").unwrap_err();
     assert!(
         matches!(
             e,
             DbcError::BadProtection {
-                message: "SurfaceCommand",
+                message: "MotorSetpoint",
                 signal: "Crc",
                 ..
             }
         ),
         "{e}"
     );
+    // the authenticated command's freshness and MAC must be the raw integers the MAC covers
+    for (from, to, signal) in [
+        (
+            "Freshness : 8|24@1+ (1,0) [0|16777215]",
+            "Freshness : 8|16@1+ (1,0) [0|65535]",
+            "Freshness",
+        ),
+        (
+            "Mac : 32|32@1+ (1,0) [0|4294967295]",
+            "Mac : 32|32@1+ (1,0) [0|65535]",
+            "Mac",
+        ),
+    ] {
+        let e = edited(from, to).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                DbcError::BadProtection {
+                    message: "SurfaceCommand",
+                    signal: s,
+                    ..
+                } if s == signal
+            ),
+            "{e}"
+        );
+    }
 }
 
 #[test]

@@ -80,10 +80,44 @@ proptest! {
 
     #[test]
     fn command_round_trip(mode in 0usize..5, estop in any::<bool>(), clear in any::<bool>(),
-                          counter in 0u8..=15) {
-        let c = SurfaceCommand { mode_request: ModeRequest::ALL[mode], estop, clear_estop: clear, counter };
+                          freshness_low in 0u32..(1 << 24), mac in any::<u32>()) {
+        let c = SurfaceCommand {
+            mode_request: ModeRequest::ALL[mode], estop, clear_estop: clear, freshness_low, mac,
+        };
         let f = codec().encode_command(&c).expect("in range");
+        prop_assert_eq!(f.len, 8);
         prop_assert_eq!(codec().decode(&f, Duration::ZERO), Ok(Decoded::Command(c)));
+    }
+
+    /// Every single-bit error of an authentic command frame is refused: by the codec (an
+    /// out-of-range mode) or by the MAC; none is acted on as anything but an EStop.
+    #[test]
+    fn any_single_bit_flip_of_an_authentic_command_is_refused(
+        mode in 0usize..5, estop in any::<bool>(), next in 1u64..(1 << 40), bit in 0usize..64
+    ) {
+        use crate::auth::{CommandKey, KeyRing, Signer, Verdict, Verifier};
+        let key = CommandKey::from_bytes(*b"frame-tests-key!");
+        let c = codec();
+        let f = c
+            .sign_command(ModeRequest::ALL[mode], estop, false, &mut Signer::new(key.clone(), next))
+            .expect("signs");
+        let mut bad = f;
+        bad.data[bit / 8] ^= 1 << (bit % 8);
+        let ring = KeyRing { current: key, previous: None };
+        let mut v = Verifier::new(ring, next - 1);
+        let Ok(Decoded::Command(good)) = c.decode(&f, Duration::ZERO) else {
+            return Err(TestCaseError::fail("the original decodes"));
+        };
+        // A flip of a bit outside every signal (byte 0 bits 6-7) changes nothing that is acted
+        // on; every other one is refused.
+        if let Ok(Decoded::Command(cmd)) = c.decode(&bad, Duration::ZERO)
+            && cmd != good
+        {
+            let verdict = v.check(c.command_id(), &cmd.authenticated());
+            prop_assert!(matches!(verdict, Verdict::Refused(_)), "bit {} of {} accepted", bit, f);
+        }
+        let verdict = v.check(c.command_id(), &good.authenticated());
+        prop_assert!(matches!(verdict, Verdict::Authentic { .. }), "{:?}", verdict);
     }
 
     #[test]
@@ -164,16 +198,10 @@ proptest! {
     }
 
     #[test]
-    fn any_single_bit_flip_of_a_protected_frame_is_caught(
-        left in -30.0f64..=30.0, right in -30.0f64..=30.0, counter in 0u8..=15,
-        command in any::<bool>(), bit in 0usize..48
+    fn any_single_bit_flip_of_a_setpoint_is_caught(
+        left in -30.0f64..=30.0, right in -30.0f64..=30.0, counter in 0u8..=15, bit in 0usize..48
     ) {
-        let f = if command {
-            let c = SurfaceCommand { mode_request: ModeRequest::Track, estop: left > 0.0, clear_estop: false, counter };
-            codec().encode_command(&c)
-        } else {
-            codec().encode_setpoint(&setpoint(left, right, counter))
-        }.expect("in range");
+        let f = codec().encode_setpoint(&setpoint(left, right, counter)).expect("in range");
         let bit = bit % (usize::from(f.len) * 8);
         let mut bad = f;
         bad.data[bit / 8] ^= 1 << (bit % 8);
@@ -361,9 +389,7 @@ fn values_outside_the_enum_are_unknown_values() {
         1,
     );
     let c = Codec::from_dbc_str(&text, "wide.dbc").expect("builds");
-    let mut data = [0x07, 0x00, 0];
-    data[2] = crate::io::crc::frame_crc(0x010, &data, 2);
-    let f = RawFrame::new(0x010, &data).expect("valid frame");
+    let f = RawFrame::new(0x010, &[0x07, 0, 0, 0, 0, 0, 0, 0]).expect("valid frame");
     assert_eq!(
         c.decode(&f, Duration::ZERO),
         Err(FrameError::UnknownValue {
@@ -415,24 +441,22 @@ fn wrong_dlc_and_unknown_ids_are_rejected() {
 #[test]
 fn crc_mismatch_is_counted() {
     let c = Codec::embedded().expect("builds");
-    let cmd = SurfaceCommand {
-        mode_request: ModeRequest::Stop,
-        estop: true,
-        clear_estop: false,
-        counter: 5,
-    };
-    let f = c.encode_command(&cmd).expect("encodes");
+    let sp = setpoint(1.5, -2.0, 5);
+    let f = c.encode_setpoint(&sp).expect("encodes");
     let mut bad = f;
-    bad.data[2] ^= 0xFF;
+    bad.data[5] ^= 0xFF;
     assert!(matches!(
         c.decode(&bad, Duration::ZERO),
         Err(FrameError::BadCrc {
-            message: "SurfaceCommand",
+            message: "MotorSetpoint",
             ..
         })
     ));
     assert_eq!(c.stats().bad_crc, 1);
-    assert_eq!(c.decode(&f, Duration::ZERO), Ok(Decoded::Command(cmd)));
+    assert!(matches!(
+        c.decode(&f, Duration::ZERO),
+        Ok(Decoded::Setpoint(_))
+    ));
     assert_eq!(c.stats().decoded, 1);
 }
 
