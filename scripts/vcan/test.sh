@@ -21,7 +21,7 @@ export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 args=(--test-threads=1 --nocapture "$@")
 
 cargo test --release --test vcan --no-run
-log=$PWD/target/vcan-test.log
+log=${CARGO_TARGET_DIR:-$PWD/target}/vcan-test.log
 
 # A build started beside the suite's host part (.ci/run builds the fuzz targets so) holds this
 # lock until it ends: the closed loops below run on the real clock and must not share the CPU

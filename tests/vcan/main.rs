@@ -487,8 +487,8 @@ fn a_command_replayed_after_a_restart_is_refused_and_a_killed_supervisor_stops_t
             let tracking_again =
                 sniff.wait_for("tracking after Track", m, Duration::from_secs(5), tracking);
             // SIGKILL: no last zero setpoint; the drive stops on its own timeout
-            restarted.signal("-KILL");
             let killed_at = std::time::SystemTime::now();
+            restarted.signal("-KILL");
             drop(restarted);
             let last_sp = {
                 std::thread::sleep(Duration::from_millis(4000));
