@@ -33,6 +33,8 @@ for t in "${targets[@]}"; do
   log=$(mktemp)
   if ! cargo fuzz run -O -s "$san" "$t" "corpus/$t" -- -max_total_time="$secs" -print_final_stats=1 \
       -rss_limit_mb=1024 -malloc_limit_mb=256 >"$log" 2>&1; then
+    # the panic message comes long before the tail of libFuzzer's report
+    grep -m3 -E "panicked at|^thread '" -A2 "$log" >&2 || true
     tail -40 "$log" >&2
     echo "scripts/fuzz.sh: $t FAILED (crash input in fuzz/artifacts/$t/)" >&2
     exit 1

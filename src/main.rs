@@ -2,20 +2,15 @@
 #![forbid(unsafe_code)]
 
 use anyhow::{Context, Result, bail};
-use benthic::config::effective::Effective;
-use benthic::config::flags::RunFlags;
-use benthic::config::{DeployConfig, Overrides};
 use benthic::correction::Calibration;
 use benthic::fsio::{self, Replace};
 use benthic::io::clock::MonotonicClock;
 use benthic::report;
 use benthic::runtime::faults::FaultSpec;
 use benthic::runtime::mission::{Mission, StartMode};
-use benthic::runtime::service::Service;
 use benthic::runtime::simulate::SimulateConfig;
-use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::vehicle::VehicleConfig;
-use benthic::runtime::{RunOptions, VehicleOptions, run_supervisor_with, run_vehicle_recorded};
+use benthic::runtime::{VehicleOptions, run_vehicle_recorded};
 use benthic::safety::SafetyConfig;
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
@@ -29,6 +24,8 @@ use std::time::Duration;
 mod command_cli;
 #[path = "cli/record.rs"]
 mod record_cli;
+#[path = "cli/service.rs"]
+mod service_cli;
 #[path = "cli/tools.rs"]
 mod tools_cli;
 use benthic::record::mcap_sink::Node;
@@ -57,13 +54,13 @@ enum Command {
     Calibrate(CalibrateArgs),
     /// The supervisor on a SocketCAN interface (the vehicle computer's job); prints a JSON
     /// summary when it ends (SIGINT/SIGTERM, --exit-on-done, --max-duration-s).
-    Run(RunArgs),
+    Run(service_cli::RunArgs),
     /// The truth-model vehicle as a CAN node speaking the DBC, for closed loops over vcan;
     /// prints a JSON summary with the true deviation when it ends.
     VehicleSim(VehicleSimArgs),
     /// Validate a deployment config (benthic.toml): print the effective configuration, or every
     /// problem (file, field, allowed range) and exit non-zero.
-    CheckConfig(CheckConfigArgs),
+    CheckConfig(service_cli::CheckConfigArgs),
     /// Replay a recording (MCAP) or candump log through the supervisor core (--check compares
     /// every output), or play its inputs onto a CAN interface (--onto).
     Replay(record_cli::ReplayArgs),
@@ -72,18 +69,6 @@ enum Command {
     Send(command_cli::CommandArgs),
     /// Write a new surface-command key file, or roll the key over (--rollover).
     Keygen(command_cli::KeygenArgs),
-}
-
-#[derive(clap::Args)]
-struct CheckConfigArgs {
-    /// The config file, e.g. /etc/benthic/benthic.toml.
-    file: PathBuf,
-    /// Print the effective configuration as JSON instead of TOML.
-    #[arg(long)]
-    json: bool,
-    /// Check this key file too (the one the unit passes as the `command-key` credential).
-    #[arg(long)]
-    command_key: Option<PathBuf>,
 }
 
 /// Options `run` and `vehicle-sim` share (both must agree on the mission).
@@ -122,48 +107,6 @@ struct MissionArgs {
     exit_on_done: bool,
     #[command(flatten)]
     record: record_cli::RecordArgs,
-}
-
-#[derive(clap::Args)]
-struct RunArgs {
-    #[command(flatten)]
-    mission: MissionArgs,
-    /// Deployment config (benthic.toml); the other flags override it. SIGHUP re-reads it.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti (default mpc-kf)
-    #[arg(long)]
-    controller: Option<String>,
-    /// Safety configuration TOML (timeouts, start policy; see docs/can.md).
-    #[arg(long)]
-    safety: Option<PathBuf>,
-    /// Start tracking without a surface Track command.
-    #[arg(long)]
-    auto_start: bool,
-    /// Surface-link timeout in seconds (0 = not watched).
-    #[arg(long)]
-    link_timeout_s: Option<f64>,
-    /// Fault injection for the watchdog test: the control tick blocks for good this many
-    /// seconds (run clock) after the start.
-    #[arg(long, hide = true)]
-    inject_hang_after_s: Option<f64>,
-    /// Fault injection (test tooling, repeatable): solver-fail@START[+DURATION] makes every
-    /// controller cycle fail from START s after the first driving tick (for DURATION s), so
-    /// the fallback path runs (docs/reliability.md).
-    #[arg(long = "fault", value_name = "SPEC")]
-    faults: Vec<String>,
-    /// Also write every frame received and sent as a `candump -l` log.
-    #[arg(long)]
-    candump: Option<PathBuf>,
-    /// Surface-command key file (owner-only; `benthic keygen`). Default: the config's
-    /// [security] command_key, else the systemd credential `command-key`; without one only
-    /// EStop is honoured.
-    #[arg(long)]
-    command_key: Option<PathBuf>,
-    /// Directory of the persisted command freshness (default: [security] state_dir,
-    /// /var/lib/benthic).
-    #[arg(long)]
-    state_dir: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -252,45 +195,15 @@ fn run() -> Result<()> {
         Command::Sim(args) => sim(args),
         Command::Plan(args) => plan(args),
         Command::Calibrate(args) => calibrate(args),
-        Command::Run(args) => run_on_can(args),
+        Command::Run(args) => service_cli::run_on_can(args),
         Command::VehicleSim(args) => vehicle_sim(args),
-        Command::CheckConfig(args) => check_config(args),
+        Command::CheckConfig(args) => service_cli::check_config(args),
         Command::Replay(args) => {
             record_cli::replay_cmd(&args, &|| record_cli::replay_recipe(&args))
         }
         Command::Send(args) => command_cli::command(&args),
         Command::Keygen(args) => command_cli::keygen(&args),
     }
-}
-
-fn check_config(args: CheckConfigArgs) -> Result<()> {
-    let cfg = DeployConfig::load(&args.file, &Overrides::default())?;
-    // The key is checked here too (owner-only, well-formed), by the same loader `run` uses.
-    match args.command_key.clone().or_else(|| command_key_path(&cfg)) {
-        Some(p) => {
-            let ring = benthic::auth::load_key_ring(&p)
-                .with_context(|| format!("{}: security.command_key", args.file.display()))?;
-            eprintln!(
-                "command key {}: current {}{}",
-                p.display(),
-                ring.current.id(),
-                ring.previous.as_ref().map_or(String::new(), |k| format!(
-                    ", previous {} (rollover)",
-                    k.id()
-                ))
-            );
-        }
-        None => eprintln!(
-            "no command key: `run` will honour only EStop and refuse every other surface command"
-        ),
-    }
-    let eff = Effective::of(&cfg);
-    if args.json {
-        println!("{}", eff.to_json()?);
-    } else {
-        print!("{}", eff.to_toml()?);
-    }
-    Ok(())
 }
 
 fn chassis(args: SimArgs) -> Result<()> {
@@ -391,35 +304,6 @@ fn mission(a: &MissionArgs) -> Result<Mission> {
     )?)
 }
 
-/// The `run` flags as overrides of the config file.
-fn run_overrides(args: &RunArgs) -> Result<Overrides> {
-    let a = &args.mission;
-    let safety = match &args.safety {
-        Some(p) => Some((
-            p.clone(),
-            fsio::read_text(p, "safety config", fsio::limit::CONFIG_BYTES)?,
-        )),
-        None => None,
-    };
-    let flags = RunFlags {
-        iface: a.iface.clone(),
-        scenario: a.scenario.clone(),
-        period_ms: a.period_ms,
-        start: a.start.clone(),
-        seed: a.seed,
-        calibration: a.calibration.clone(),
-        no_correction: a.no_correction,
-        controller: args.controller.clone(),
-        safety,
-        auto_start: args.auto_start,
-        link_timeout_s: args.link_timeout_s,
-        command_key: args.command_key.clone(),
-        state_dir: args.state_dir.clone(),
-    };
-    let cwd = std::env::current_dir().context("cannot read the working directory")?;
-    Ok(flags.overrides(&cwd)?)
-}
-
 fn mission_recipe(
     a: &MissionArgs,
     controller: ControllerChoice,
@@ -446,31 +330,6 @@ fn obstacles(m: &Mission) -> Vec<(f64, f64, f64)> {
         .collect()
 }
 
-/// The recipe stored in a recording of `run`: the effective scenario source (relative to the
-/// config file), controller, calibration and safety of the deployment config.
-fn deploy_recipe(
-    cfg: &DeployConfig,
-    config_path: Option<&std::path::Path>,
-    time_scale: f64,
-) -> Result<RunRecipe> {
-    let m = &cfg.mission_section;
-    let scenario = match config_path.and_then(std::path::Path::parent) {
-        Some(dir) if m.scenario.ends_with(".toml") => dir.join(&m.scenario).display().to_string(),
-        _ => m.scenario.clone(),
-    };
-    recipe_of(
-        &scenario,
-        m.seed,
-        m.period_ms,
-        &m.start,
-        cfg.calibration_path.as_ref(),
-        cfg.controller.correction,
-        cfg.controller.kind,
-        cfg.safety.clone(),
-        time_scale,
-    )
-}
-
 fn sim_record(args: SimArgs) -> Result<()> {
     let controller = match args.controller.as_str() {
         "all" | "paper" => ControllerChoice::MpcKf,
@@ -490,93 +349,6 @@ fn sim_record(args: SimArgs) -> Result<()> {
         k,
     )?;
     record_cli::sim_record(&recipe, &args.record, args.time_scale, args.json)
-}
-
-fn run_on_can(args: RunArgs) -> Result<()> {
-    let overrides = run_overrides(&args)?;
-    let cfg = match &args.config {
-        Some(path) => DeployConfig::load(path, &overrides)?,
-        None => DeployConfig::from_overrides(&overrides)?,
-    };
-    let a = &args.mission;
-    let run = RunConfig {
-        deadline_fraction: cfg.controller.deadline_fraction,
-        exit_on_done: a.exit_on_done,
-        max_duration: a
-            .max_duration_s
-            .map(|s| seconds("--max-duration-s", s))
-            .transpose()?,
-        link: cfg.link(),
-    };
-    let hang_after = args
-        .inject_hang_after_s
-        .map(|s| seconds("--inject-hang-after-s", s))
-        .transpose()?;
-    let reload = args.config.clone().map(|p| (p, overrides.clone()));
-    let service = Service::systemd(&cfg, reload, a.time_scale, hang_after);
-    let codec = cfg.codec()?;
-    let auth = command_auth(&cfg)?;
-    let mut recipe = deploy_recipe(&cfg, args.config.as_deref(), a.time_scale)?;
-    recipe.command_auth = auth
-        .as_ref()
-        .map(|a| benthic::record::recipe::RecipeAuth::of(&a.verifier));
-    let mut tee = record_cli::recorders(
-        &a.record,
-        args.candump
-            .as_ref()
-            .map(|p| (p, cfg.can.iface.as_str(), a.time_scale)),
-        &recipe,
-        Node::Supervisor,
-        obstacles(&cfg.mission),
-    )?;
-    let summary = run_supervisor_with(
-        RunOptions {
-            iface: cfg.can.iface.clone(),
-            mission: cfg.mission.clone(),
-            controller: cfg.controller.kind,
-            correction: cfg.controller.correction,
-            calibration: cfg.calibration.clone(),
-            safety: cfg.safety.clone(),
-            time_scale: a.time_scale,
-            run,
-            faults: fault_specs(&args.faults, true)?,
-            command_auth: auth,
-        },
-        codec,
-        service,
-        &mut tee,
-    )?;
-    let v = record_cli::with_record(serde_json::to_value(&summary)?, &mut tee)?;
-    println!("{v}");
-    Ok(())
-}
-
-/// The key file `run` uses: the config's (or --command-key), else the systemd credential
-/// `command-key` when the unit passes one (`LoadCredential=command-key:…`).
-fn command_key_path(cfg: &DeployConfig) -> Option<PathBuf> {
-    cfg.security
-        .command_key
-        .as_ref()
-        .map(PathBuf::from)
-        .or_else(|| {
-            let dir = std::env::var_os("CREDENTIALS_DIRECTORY")?;
-            let p = PathBuf::from(dir).join("command-key");
-            p.exists().then_some(p)
-        })
-}
-
-/// The key ring and the verifier built from the persisted freshness (`None` without a key).
-fn command_auth(cfg: &DeployConfig) -> Result<Option<benthic::runtime::freshness::OpenedAuth>> {
-    use benthic::runtime::freshness::{CommandAuth, FreshnessKeeper};
-    let Some(path) = command_key_path(cfg) else {
-        return Ok(None);
-    };
-    let ring = benthic::auth::load_key_ring(&path)?;
-    let state_path = PathBuf::from(&cfg.security.state_dir).join(benthic::auth::RECEIVER_FILE);
-    Ok(Some(FreshnessKeeper::open(CommandAuth {
-        ring,
-        state_path,
-    })?))
 }
 
 fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {

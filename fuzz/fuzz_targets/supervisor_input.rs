@@ -32,12 +32,14 @@ fn codec() -> Codec {
 
 const CONTRACT: [u16; 8] = [0x010, 0x020, 0x100, 0x101, 0x110, 0x111, 0x120, 0x200];
 
-/// The stops garbage may cause: accepted frames carry values a real node could send.
-const GARBAGE_CAN_CAUSE: [StopReason; 4] = [
+/// The stops garbage may cause: an EStop is honoured from any frame on the command id with its
+/// bit set, and in-range sensor frames are not authenticated (docs/security.md), so a burst of
+/// consistent forged fixes can move the estimate off the route until the MPC finds no feasible
+/// plan (a ramp stop). Hold and Stop need a MAC garbage cannot make.
+const GARBAGE_CAN_CAUSE: [StopReason; 3] = [
     StopReason::DriveUnresponsive,
     StopReason::EStop,
-    StopReason::Hold,
-    StopReason::OperatorStop,
+    StopReason::SolverExhausted,
 ];
 
 /// The largest setpoint the supervisor can command: u_max through the correction, either

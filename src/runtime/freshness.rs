@@ -1,11 +1,15 @@
 //! The command path's persisted freshness for `benthic run`: the supervisor's verifier is
 //! built from the state file of the last run, and after each tick the reservation is extended
 //! ahead of the last accepted command (and a retired rollover key recorded), so that commands
-//! captured before a restart are refused after it (docs/security.md).
+//! captured before a restart are refused after it (docs/security.md). The file is written by a
+//! thread of its own: an fsync can take tens of milliseconds on flash, a tick has a period.
 
 use crate::auth::{FreshnessState, KeyRing, StateError, Verifier, load_state, save_state};
 use serde::Serialize;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc;
 
 /// What `benthic run` needs to authenticate commands.
 #[derive(Debug, Clone)]
@@ -29,18 +33,90 @@ pub struct FreshnessStats {
 }
 
 /// A verifier built from the state file, and the keeper that persists it.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct OpenedAuth {
     pub keeper: FreshnessKeeper,
     pub verifier: Verifier,
 }
 
+/// Writes the state file in order, newest state first-come: states queued while a write runs
+/// collapse into the newest one.
+#[derive(Debug)]
+struct Writer {
+    tx: Option<mpsc::Sender<FreshnessState>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Writes done and failed, shared with the writer thread.
+#[derive(Debug, Default)]
+struct WriteCounts {
+    writes: AtomicU64,
+    errors: AtomicU64,
+}
+
+fn write_state(path: &std::path::Path, s: &FreshnessState, counts: &WriteCounts) {
+    match save_state(path, s) {
+        Ok(()) => {
+            counts.writes.fetch_add(1, Ordering::Relaxed);
+        }
+        Err(e) => {
+            let n = counts.errors.fetch_add(1, Ordering::Relaxed) + 1;
+            if crate::ratelimit::power_of_two_due(n) {
+                tracing::error!(
+                    error = %e,
+                    failures = n,
+                    "command freshness not persisted: after a restart, commands captured now could be replayed"
+                );
+            }
+        }
+    }
+}
+
+impl Writer {
+    fn spawn(path: PathBuf, counts: Arc<WriteCounts>) -> std::io::Result<Self> {
+        let (tx, rx) = mpsc::channel::<FreshnessState>();
+        let thread = std::thread::Builder::new()
+            .name("benthic-freshness".into())
+            .spawn(move || {
+                while let Ok(mut s) = rx.recv() {
+                    while let Ok(newer) = rx.try_recv() {
+                        s = newer;
+                    }
+                    write_state(&path, &s, &counts);
+                }
+            })?;
+        Ok(Self {
+            tx: Some(tx),
+            thread: Some(thread),
+        })
+    }
+
+    /// Waits until everything sent is written; later sends are refused.
+    fn finish(&mut self) {
+        drop(self.tx.take());
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for Writer {
+    fn drop(&mut self) {
+        self.finish();
+    }
+}
+
 /// Keeps the state file ahead of the verifier.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct FreshnessKeeper {
     path: PathBuf,
     state: FreshnessState,
     stats: FreshnessStats,
+    counts: Arc<WriteCounts>,
+    /// Started at the first write; `None` after [`Self::finish`] or if it could not start
+    /// (then the tick writes itself).
+    writer: Option<Writer>,
+    finished: bool,
 }
 
 impl FreshnessKeeper {
@@ -78,6 +154,9 @@ impl FreshnessKeeper {
                 path: auth.state_path,
                 state,
                 stats,
+                counts: Arc::default(),
+                writer: None,
+                finished: false,
             },
             verifier,
         })
@@ -99,24 +178,40 @@ impl FreshnessKeeper {
         if !changed {
             return;
         }
-        match save_state(&self.path, &self.state) {
-            Ok(()) => self.stats.writes += 1,
-            Err(e) => {
-                self.stats.write_errors += 1;
-                if crate::ratelimit::power_of_two_due(self.stats.write_errors) {
-                    tracing::error!(
-                        error = %e,
-                        failures = self.stats.write_errors,
-                        "command freshness not persisted: after a restart, commands captured now could be replayed"
-                    );
+        self.stats.ceiling = self.state.ceiling;
+        if self.writer.is_none() && !self.finished {
+            match Writer::spawn(self.path.clone(), self.counts.clone()) {
+                Ok(w) => self.writer = Some(w),
+                Err(e) => {
+                    tracing::error!(error = %e, "no freshness writer thread: the tick writes the state itself");
+                    self.finished = true;
                 }
             }
         }
-        self.stats.ceiling = self.state.ceiling;
+        let sent = self
+            .writer
+            .as_ref()
+            .and_then(|w| w.tx.as_ref())
+            .is_some_and(|tx| tx.send(self.state.clone()).is_ok());
+        if !sent {
+            write_state(&self.path, &self.state, &self.counts);
+        }
+    }
+
+    /// At the end of the run: waits for the pending write (the last state is on disk).
+    pub fn finish(&mut self) {
+        if let Some(mut w) = self.writer.take() {
+            w.finish();
+        }
+        self.finished = true;
     }
 
     pub fn stats(&self) -> FreshnessStats {
-        self.stats.clone()
+        FreshnessStats {
+            writes: self.counts.writes.load(Ordering::Relaxed),
+            write_errors: self.counts.errors.load(Ordering::Relaxed),
+            ..self.stats.clone()
+        }
     }
 }
 
@@ -158,7 +253,13 @@ mod tests {
             Verdict::Authentic { .. }
         ));
         keeper.after_tick(&v);
-        assert_eq!(keeper.stats().writes, 2);
+        keeper.finish();
+        let st = keeper.stats();
+        assert!((1..=2).contains(&st.writes), "{st:?}");
+        assert_eq!((st.ceiling, st.write_errors), (1000 + RESERVE_STEP, 0));
+        let on_disk = load_state(&path).expect("reads").expect("written");
+        assert_eq!(on_disk.ceiling, 1000 + RESERVE_STEP);
+        assert_eq!(on_disk.retired, vec![CommandKey::from_bytes([1; 16]).id()]);
         // restart with the same key file: the old key stays retired, the captured commands
         // are refused, the honest sender goes on
         let mut v2 = FreshnessKeeper::open(auth(rollover))

@@ -49,7 +49,7 @@ pub enum RuntimeError {
 }
 
 /// Everything `benthic run` needs.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 pub struct RunOptions {
     pub iface: String,
     pub mission: Mission,

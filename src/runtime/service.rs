@@ -288,6 +288,10 @@ impl Service {
         rec: &mut dyn Recorder,
     ) {
         let outcome = link.send(core.stop_frame());
+        if let Some(k) = self.freshness.as_mut() {
+            k.after_tick(core.supervisor().command_verifier());
+            k.finish();
+        }
         // An event, not a /can/tx frame: replay compares /can/tx with the ticks it re-runs, and
         // the shutdown frame is not a tick's output.
         let message = if outcome.reaches_bus() {

@@ -279,3 +279,71 @@ fn outputs_are_not_replaced_without_force_and_a_planted_symlink_is_not_followed(
         Some(before)
     );
 }
+
+/// A write that fails midway (the file-size limit, RLIMIT_FSIZE, stands in for a full disk:
+/// past it writes fail with EFBIG, SIGXFSZ ignored) leaves every output either as it was or
+/// complete, and no temporary file behind.
+#[test]
+fn a_write_that_fails_midway_leaves_old_or_complete_outputs_and_no_temporary_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (old_copy, new, reference) = (
+        dir.path().join("old-copy"),
+        dir.path().join("new"),
+        dir.path().join("reference"),
+    );
+    let sim = |out: &Path, seed: &str| {
+        benthic()
+            .args([
+                "sim",
+                "--controller",
+                "mpc",
+                "--correction-only",
+                "--seed",
+                seed,
+            ])
+            .arg("--out")
+            .arg(out)
+            .output()
+            .expect("sim")
+    };
+    assert!(sim(&new, "1").status.success());
+    assert!(sim(&reference, "2").status.success());
+    std::fs::create_dir(&old_copy).expect("dir");
+    for e in std::fs::read_dir(&new).expect("list") {
+        let e = e.expect("entry");
+        std::fs::copy(e.path(), old_copy.join(e.file_name())).expect("copy");
+    }
+    let limited = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(
+            "trap '' XFSZ; ulimit -f 8; exec \"$0\" sim --controller mpc --correction-only --seed 2 --out \"$1\" --force",
+        )
+        .arg(env!("CARGO_BIN_EXE_benthic"))
+        .arg(&new)
+        .output()
+        .expect("sh");
+    let err = String::from_utf8_lossy(&limited.stderr);
+    assert_eq!(limited.status.code(), Some(2), "{err}");
+    assert!(err.contains("cannot write"), "{err}");
+    let mut kept = 0;
+    for e in std::fs::read_dir(&new).expect("list") {
+        let e = e.expect("entry");
+        let name = e.file_name().to_string_lossy().into_owned();
+        assert!(!name.starts_with('.'), "temporary file left: {name}");
+        let now = std::fs::read(e.path()).expect("read");
+        let before = std::fs::read(old_copy.join(&name)).ok();
+        let complete = std::fs::read(reference.join(&name)).expect("reference");
+        if now != complete {
+            kept += 1;
+            assert_eq!(
+                Some(&now),
+                before.as_ref(),
+                "{name} is neither the old nor the new file"
+            );
+        }
+    }
+    assert!(
+        kept > 0,
+        "the limit stopped no write: raise the test's file sizes"
+    );
+}

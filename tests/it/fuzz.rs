@@ -214,8 +214,15 @@ fn setpoint_limit(core: &RuntimeCore) -> f64 {
 /// real node could send (encoder speeds the drive does not follow, a command with a valid CRC
 /// and counter). Anything else (a timeout, a solver failure, an invalid estimate) is a bug.
 /// An EStop is honoured from any frame on the command id with its bit set; every other
-/// operator stop needs a MAC garbage cannot forge.
-const GARBAGE_CAN_CAUSE: [StopReason; 2] = [StopReason::DriveUnresponsive, StopReason::EStop];
+/// operator stop needs a MAC garbage cannot forge. In-range sensor frames are not
+/// authenticated: a burst of consistent forged fixes can move the estimate off the route until
+/// the MPC finds no feasible plan (a ramp stop; found by the libFuzzer target, its input is a
+/// seed of `fuzz/seeds/supervisor_input/`).
+const GARBAGE_CAN_CAUSE: [StopReason; 3] = [
+    StopReason::DriveUnresponsive,
+    StopReason::EStop,
+    StopReason::SolverExhausted,
+];
 
 /// What every tick under garbage must satisfy: a setpoint within the controller's limit after
 /// correction (not just the frame's ±30, which the core clamps to anyway), a status frame, no
@@ -251,7 +258,7 @@ fn check_tick(core: &RuntimeCore, t: &Tick, limit: f64) -> Result<(), TestCaseEr
             "garbage stopped the vehicle with {why:?}"
         );
         prop_assert!(
-            why == StopReason::DriveUnresponsive || core.supervisor().command_counters().estops > 0,
+            why != StopReason::EStop || core.supervisor().command_counters().estops > 0,
             "{why:?} without an EStop"
         );
         prop_assert_eq!(

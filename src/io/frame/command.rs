@@ -1,0 +1,93 @@
+//! The surface command frame (`SurfaceCommand`): its typed form, the command byte the MAC
+//! covers, and the codec's encode, sign and EStop-read of it (the MAC and freshness themselves
+//! are `crate::auth`'s).
+
+use super::{FrameError, RawFrame, flag};
+use crate::io::dbc::{Codec, MessageKind};
+use crate::io::values::ModeRequest;
+
+/// Operator command from the surface (`SurfaceCommand`), authenticated (`crate::auth`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceCommand {
+    pub mode_request: ModeRequest,
+    pub estop: bool,
+    pub clear_estop: bool,
+    /// Low 24 bits of the sender's freshness value.
+    pub freshness_low: u32,
+    /// Truncated AES-CMAC over the id, [`SurfaceCommand::command_byte`] and the freshness.
+    pub mac: u32,
+}
+
+/// The byte the command MAC covers: ModeRequest in bits 0-3, EStop bit 4, ClearEStop bit 5
+/// (the decoded values, so that what is authenticated is exactly what is acted on).
+pub fn command_byte(mode_request: ModeRequest, estop: bool, clear_estop: bool) -> u8 {
+    (mode_request as u8 & 0x0f) | (u8::from(estop) << 4) | (u8::from(clear_estop) << 5)
+}
+
+impl SurfaceCommand {
+    pub fn command_byte(&self) -> u8 {
+        command_byte(self.mode_request, self.estop, self.clear_estop)
+    }
+
+    /// What [`crate::auth::Verifier::check`] needs.
+    pub fn authenticated(&self) -> crate::auth::Authenticated {
+        crate::auth::Authenticated {
+            command: self.command_byte(),
+            freshness_low: self.freshness_low,
+            mac: self.mac,
+        }
+    }
+}
+
+impl Codec {
+    /// `SurfaceCommand` with the freshness and MAC it carries (see [`Codec::sign_command`]).
+    pub fn encode_command(&self, c: &SurfaceCommand) -> Result<RawFrame, FrameError> {
+        let values = [
+            c.mode_request as i64 as f64,
+            flag(c.estop),
+            flag(c.clear_estop),
+            f64::from(c.freshness_low),
+            f64::from(c.mac),
+        ];
+        self.finish_encode(self.encode_values(MessageKind::SurfaceCommand, &values))
+    }
+
+    /// Whether `f`, on the command identifier, has its EStop signal set: read even when the
+    /// frame is otherwise undecodable (wrong DLC, a bad signal), since an EStop is always
+    /// honoured. Only bits inside the frame's length count.
+    pub fn estop_asserted(&self, f: &RawFrame) -> bool {
+        let m = self.message(MessageKind::SurfaceCommand);
+        if f.id != m.id {
+            return false;
+        }
+        m.signals.iter().any(|s| {
+            s.name == "EStop"
+                && u32::from(s.start_bit) + u32::from(s.len) <= u32::from(f.len.min(8)) * 8
+                && s.extract(&f.data) != 0
+        })
+    }
+
+    /// The identifier the command MAC covers (this contract's `SurfaceCommand`).
+    pub fn command_id(&self) -> u16 {
+        self.message(MessageKind::SurfaceCommand).id
+    }
+
+    /// An authenticated `SurfaceCommand`: `signer`'s next freshness value and its MAC.
+    pub fn sign_command(
+        &self,
+        mode_request: ModeRequest,
+        estop: bool,
+        clear_estop: bool,
+        signer: &mut crate::auth::Signer,
+    ) -> Result<RawFrame, FrameError> {
+        let byte = command_byte(mode_request, estop, clear_estop);
+        let a = signer.sign(self.command_id(), byte);
+        self.encode_command(&SurfaceCommand {
+            mode_request,
+            estop,
+            clear_estop,
+            freshness_low: a.freshness_low,
+            mac: a.mac,
+        })
+    }
+}
