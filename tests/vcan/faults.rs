@@ -405,7 +405,12 @@ fn setpoints_not_acknowledged_by_the_drive_fast_stop_within_the_ack_timeout() {
                     _ => {}
                 }
             }
-            let diverged = diverged.expect("the drive diverged from its setpoint");
+            let diverged = diverged.unwrap_or_else(|| {
+                panic!(
+                    "no lasting divergence of the wheels before the stop: run ended {} ({}), mode ticks {}, inputs {}",
+                    r["final_mode"], r["stop_reason"], r["mode_ticks"], r["inputs"]
+                )
+            });
             let reaction = wall(frames[diverged].at, frames[zero].at).as_secs_f64();
             eprintln!(
                 "drive stall over vcan: zero setpoint {reaction:.3} s after the wheels left the 2 rad/s tolerance ({:.2} periods after the 1 s ack timeout)",

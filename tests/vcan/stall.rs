@@ -24,6 +24,11 @@ const TICK: Duration = Duration::from_millis(2);
 const RECORD_OVER: Duration = Duration::from_millis(10);
 /// Attempts of a timing-sensitive test before an environment error.
 pub const ATTEMPTS: u32 = 3;
+/// Share of a window's time the watcher may lose to late wake-ups before the machine, not the
+/// test, is the suspect: healthy guests show 3-8 % (the flood test's sender included); a host
+/// whose other tenants take a third of the time (40 % seen on a shared CI machine, in hundreds of
+/// 10-500 ms stalls, none alone beyond a tolerance) is not a vehicle computer.
+const STOLEN_LIMIT: f64 = 0.20;
 
 /// One stall: when the watcher should have woken up, and how late it did.
 #[derive(Debug, Clone, Copy)]
@@ -166,9 +171,11 @@ fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
 }
 
 /// Runs a timing-sensitive test body. `tolerance` is the longest machine stall (wall time) the
-/// body's assertions are built to absorb: a failure with no stall beyond it is benthic's and
-/// propagates at once; a failure during a longer stall is the environment's: the body runs
-/// again, and after [`ATTEMPTS`] such failures the test fails as an environment error.
+/// body's assertions are built to absorb: a failure with no stall beyond it (and less than
+/// [`STOLEN_LIMIT`] of the time lost to late wake-ups) is benthic's and propagates at once; a
+/// failure during a longer stall, or on a machine losing more time than that, is the
+/// environment's: the body runs again, and after [`ATTEMPTS`] such failures the test fails as
+/// an environment error.
 pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
     let mut seen = Vec::new();
     for attempt in 1..=ATTEMPTS {
@@ -184,14 +191,17 @@ pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
                 );
                 return v;
             }
-            Err(p) if worst > tolerance => {
+            Err(p) if worst > tolerance || w.stolen() > STOLEN_LIMIT => {
                 let why = panic_text(&*p);
                 eprintln!(
                     "\n*** {name}: attempt {attempt} of {ATTEMPTS} failed while the machine \
-                     stalled {:.0} ms (> {} ms tolerance): environment, not benthic; {}\n    \
+                     stalled {:.0} ms (tolerance {} ms) and lost {:.0} % of the time to late \
+                     wake-ups (limit {:.0} %): environment, not benthic; {}\n    \
                      failure was: {why}\n",
                     worst.as_secs_f64() * 1e3,
                     tolerance.as_millis(),
+                    w.stolen() * 100.0,
+                    STOLEN_LIMIT * 100.0,
                     w.summary()
                 );
                 seen.push(format!(
@@ -213,7 +223,8 @@ pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
     }
     panic!(
         "ENVIRONMENT ERROR (not a benthic failure): {name} failed in each of {ATTEMPTS} \
-         attempts while the machine stalled beyond the test's {} ms tolerance:\n  {}",
+         attempts while the machine stalled beyond the test's {} ms tolerance or lost more \
+         than 20 % of the time:\n  {}",
         tolerance.as_millis(),
         seen.join("\n  ")
     );
