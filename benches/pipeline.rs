@@ -3,10 +3,10 @@
 
 use benthic::correction::Calibration;
 use benthic::estimate::{EstimatorConfig, EstimatorKind, PoseFilter, PositionSource};
-use benthic::io::clock::ManualClock;
 use benthic::model::{BodyRates, Pose};
+use benthic::node::clock::ManualClock;
+use benthic::node::runner::run_closed_loop;
 use benthic::scenario::Scenario;
-use benthic::sim::runner::run_closed_loop;
 use benthic::supervisor::ControllerChoice;
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;

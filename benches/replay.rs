@@ -3,15 +3,15 @@
 //! read back and replayed through a fresh core with `--check` (every setpoint and status
 //! compared). Reported as a multiple of real time (target ≥ 1000×).
 
-use benthic::io::clock::MonotonicClock;
+use benthic::node::inproc::InProcLoop;
+use benthic::node::recipe::{RunRecipe, Source};
 use benthic::record::Recorder;
 use benthic::record::mcap_sink::{McapConfig, McapRecorder, Node};
-use benthic::record::recipe::{RunRecipe, Source};
 use benthic::replay::driver::{CheckOptions, replay};
 use benthic::replay::mcap_log;
 use benthic::route::lawnmower::{LawnmowerConfig, lawnmower};
 use benthic::route::path::Segment;
-use benthic::runtime::inproc::InProcLoop;
+use benthic::runtime::wall_clock::MonotonicClock;
 use benthic::safety::SafetyConfig;
 use benthic::supervisor::ControllerChoice;
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -60,6 +60,7 @@ fn record(dir: &Path) -> PathBuf {
     recipe.scenario = Source::Text {
         origin: "lawnmower-1h.toml".into(),
         text: lawnmower_toml(),
+        files: Default::default(),
     };
     recipe.safety = SafetyConfig::unattended();
     let path = dir.join("lawnmower-1h.mcap");

@@ -1,5 +1,6 @@
-//! Decoded sensor inputs and actuator outputs of the supervisor core: the same types whether they come
-//! from the simulator, SocketCAN or a replayed log.
+//! Decoded inputs of the supervisor core, sensor samples and surface commands: the same types
+//! whether they come from the simulator, SocketCAN or a replayed log (the frame layouts that
+//! carry them are `wire`'s).
 //!
 //! Times are `Duration`s on the supervisor's monotonic clock (time since start of the run).
 
@@ -51,4 +52,75 @@ pub enum SensorInput {
 pub struct Stamped {
     pub received_at: Duration,
     pub input: SensorInput,
+}
+
+/// Mode requested by the surface (`SurfaceCommand.ModeRequest`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ModeRequest {
+    /// Keep the current mode.
+    None = 0,
+    Standby = 1,
+    Track = 2,
+    /// Stop in place; tracking can resume.
+    Hold = 3,
+    /// Controlled stop that ends the mission.
+    Stop = 4,
+}
+
+impl ModeRequest {
+    pub const ALL: [ModeRequest; 5] = [
+        Self::None,
+        Self::Standby,
+        Self::Track,
+        Self::Hold,
+        Self::Stop,
+    ];
+
+    /// Its name in the DBC value table.
+    pub fn dbc_name(self) -> &'static str {
+        match self {
+            Self::None => "None",
+            Self::Standby => "Standby",
+            Self::Track => "Track",
+            Self::Hold => "Hold",
+            Self::Stop => "Stop",
+        }
+    }
+
+    pub fn from_raw(raw: i64) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| *m as i64 == raw)
+    }
+}
+
+/// Operator command from the surface (`SurfaceCommand`), authenticated (`crate::auth`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceCommand {
+    pub mode_request: ModeRequest,
+    pub estop: bool,
+    pub clear_estop: bool,
+    /// Low 24 bits of the sender's freshness value.
+    pub freshness_low: u32,
+    /// Truncated AES-CMAC over the id, [`SurfaceCommand::command_byte`] and the freshness.
+    pub mac: u32,
+}
+
+/// The byte the command MAC covers: ModeRequest in bits 0-3, EStop bit 4, ClearEStop bit 5
+/// (the decoded values, so that what is authenticated is exactly what is acted on).
+pub fn command_byte(mode_request: ModeRequest, estop: bool, clear_estop: bool) -> u8 {
+    (mode_request as u8 & 0x0f) | (u8::from(estop) << 4) | (u8::from(clear_estop) << 5)
+}
+
+impl SurfaceCommand {
+    pub fn command_byte(&self) -> u8 {
+        command_byte(self.mode_request, self.estop, self.clear_estop)
+    }
+
+    /// What [`crate::auth::Verifier::check`] needs.
+    pub fn authenticated(&self) -> crate::auth::Authenticated {
+        crate::auth::Authenticated {
+            command: self.command_byte(),
+            freshness_low: self.freshness_low,
+            mac: self.mac,
+        }
+    }
 }

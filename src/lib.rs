@@ -1,6 +1,6 @@
-//! benthic: pure control core (model, MPC, estimators, correction, routes, supervisor) plus a thin I/O
-//! shell (CAN codec and SocketCAN in `io`, the tokio runtime of `benthic run` and `vehicle-sim` in
-//! `runtime`).
+//! benthic: pure control core (model, MPC, estimators, correction, routes, supervisor), the CAN
+//! contract (`wire`), what turns frames into ticks without async (`node`), and the tokio shell of
+//! `benthic run` and `vehicle-sim` (`runtime`). The layers and their rules: docs/architecture.md.
 #![forbid(unsafe_code)]
 pub mod auth;
 pub mod calibrate;
@@ -10,10 +10,10 @@ pub mod correction;
 pub mod estimate;
 pub mod fsio;
 pub mod inputs;
-pub mod io;
 pub mod logging;
 pub mod metrics;
 pub mod model;
+pub mod node;
 pub mod notify;
 pub mod plan;
 pub mod ratelimit;
@@ -26,3 +26,4 @@ pub mod safety;
 pub mod scenario;
 pub mod sim;
 pub mod supervisor;
+pub mod wire;

@@ -2,22 +2,23 @@
 #![forbid(unsafe_code)]
 
 use anyhow::{Context, Result, bail};
-use benthic::correction::Calibration;
+use benthic::control::QpSolver;
 use benthic::fsio::{self, Replace};
-use benthic::io::clock::MonotonicClock;
+use benthic::node::inject::FaultSpec;
+use benthic::node::mission::{Mission, StartMode};
+use benthic::node::runner::run_closed_loop;
+use benthic::node::spec::Fs;
+use benthic::node::vehicle::VehicleConfig;
 use benthic::report;
-use benthic::runtime::faults::FaultSpec;
-use benthic::runtime::mission::{Mission, StartMode};
 use benthic::runtime::simulate::SimulateConfig;
-use benthic::runtime::vehicle::VehicleConfig;
+use benthic::runtime::wall_clock::MonotonicClock;
 use benthic::runtime::{VehicleOptions, run_vehicle_recorded};
 use benthic::safety::SafetyConfig;
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::{ChassisTestConfig, chassis_test, to_csv};
-use benthic::sim::runner::run_closed_loop;
 use benthic::supervisor::ControllerChoice;
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 #[path = "cli/command.rs"]
@@ -28,9 +29,8 @@ mod record_cli;
 mod service_cli;
 #[path = "cli/tools.rs"]
 mod tools_cli;
+use benthic::node::recipe::RunRecipe;
 use benthic::record::mcap_sink::Node;
-use benthic::record::recipe::RunRecipe;
-use record_cli::{parse_controller, recipe_of};
 use tools_cli::{CalibrateArgs, PlanArgs, calibrate, plan};
 
 #[derive(Parser)]
@@ -88,8 +88,8 @@ struct MissionArgs {
     time_scale: f64,
     /// flying (default): already driving at the reference speed at cycle 0 (as `benthic sim`);
     /// rest.
-    #[arg(long)]
-    start: Option<String>,
+    #[arg(long, value_enum)]
+    start: Option<StartMode>,
     /// Calibration TOML the controller uses (default: the embedded paper-2024 calibration).
     #[arg(long)]
     calibration: Option<PathBuf>,
@@ -130,13 +130,14 @@ struct SimArgs {
     /// Scenario TOML file, or the name of a built-in (case1, two-turn).
     #[arg(long, default_value = "case1")]
     scenario: String,
-    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti | paper (the first three) | all
-    #[arg(long, default_value = "all")]
-    controller: String,
-    /// QP solver of the LTV-MPC rows: clarabel | dense (the fast path, Clarabel as fallback).
+    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti | paper (the first three) | all.
+    /// Default: all; with --record (one run), mpc-kf as `run`.
+    #[arg(long, value_parser = parse_controllers)]
+    controller: Option<Controllers>,
+    /// QP solver of the LTV-MPC rows (dense: the fast path, Clarabel as fallback).
     /// Default: the scenario's `[mpc] qp_solver`.
-    #[arg(long)]
-    qp: Option<String>,
+    #[arg(long, value_enum)]
+    qp: Option<QpSolver>,
     /// Run only without the wheel-speed correction (default: with and without).
     #[arg(long, conflicts_with = "correction_only")]
     no_correction: bool,
@@ -172,6 +173,21 @@ struct SimArgs {
     /// With --record: pace the run at K× real time (default: as fast as possible).
     #[arg(long, requires = "record")]
     time_scale: Option<f64>,
+}
+
+/// `sim --controller`: one controller, `paper` (the paper's three LTV-MPC rows) or `all`.
+#[derive(Debug, Clone)]
+struct Controllers(Vec<ControllerChoice>);
+
+fn parse_controllers(s: &str) -> Result<Controllers, String> {
+    use clap::ValueEnum;
+    match s {
+        "all" => Ok(Controllers(ControllerChoice::ALL.to_vec())),
+        "paper" => Ok(Controllers(ControllerChoice::PAPER.to_vec())),
+        _ => ControllerChoice::from_str(s, false)
+            .map(|c| Controllers(vec![c]))
+            .map_err(|_| format!("allowed: {}, paper, all", ControllerChoice::names())),
+    }
 }
 
 fn main() {
@@ -242,24 +258,26 @@ fn chassis(args: SimArgs) -> Result<()> {
     Ok(())
 }
 
+/// The scenario a `--scenario` spec names (a built-in, or a file relative to the working
+/// directory, with the files it names beside it: `node::spec`).
 fn load_scenario(spec: &str) -> Result<Scenario> {
-    let path = std::path::Path::new(spec);
-    if spec.ends_with(".toml") || path.exists() {
-        let text = fsio::read_text(path, "scenario", fsio::limit::CONFIG_BYTES)?;
-        Ok(Scenario::from_toml_str(&text, &path.display().to_string())?)
-    } else {
-        Ok(Scenario::builtin(spec)?)
-    }
+    Ok(benthic::node::spec::scenario_source(spec, Path::new(""), &Fs)?.scenario()?)
 }
 
-fn load_calibration(path: Option<&PathBuf>) -> Result<Calibration> {
-    Ok(match path {
-        Some(p) => {
-            let text = fsio::read_text(p, "calibration", fsio::limit::CONFIG_BYTES)?;
-            Calibration::from_toml_str(&text, &p.display().to_string())?
-        }
-        None => Calibration::paper_2024(),
-    })
+/// The recipe of a run from the command line: scenario and calibration resolved against the
+/// working directory, then the flags that every command shares.
+fn cli_recipe(
+    scenario: &str,
+    calibration: Option<&PathBuf>,
+    controller: ControllerChoice,
+) -> Result<RunRecipe> {
+    Ok(RunRecipe::resolve(
+        scenario,
+        calibration.map(PathBuf::as_path),
+        Path::new(""),
+        &Fs,
+        controller,
+    )?)
 }
 
 /// `--fault` specs of `run` (`for_run`) or `vehicle-sim`; a kind of the other process is refused.
@@ -289,37 +307,23 @@ fn seconds(name: &str, s: f64) -> Result<Duration> {
         .map_err(|_| anyhow::anyhow!("{name} = {s} is not a valid duration in seconds"))
 }
 
-fn mission(a: &MissionArgs) -> Result<Mission> {
-    let mut scenario = load_scenario(a.scenario.as_deref().unwrap_or("case1"))?;
-    if let Some(seed) = a.seed {
-        scenario.seed = seed;
-    }
-    let start_s = a.start.as_deref().unwrap_or("flying");
-    let start = StartMode::parse(start_s)
-        .with_context(|| format!("unknown --start {start_s:?}; allowed: flying, rest"))?;
-    Ok(Mission::new(
-        scenario,
-        a.period_ms.map(Duration::from_millis),
-        start,
-    )?)
-}
-
 fn mission_recipe(
     a: &MissionArgs,
     controller: ControllerChoice,
     safety: SafetyConfig,
 ) -> Result<RunRecipe> {
-    recipe_of(
+    let mut r = cli_recipe(
         a.scenario.as_deref().unwrap_or("case1"),
-        a.seed,
-        a.period_ms,
-        a.start.as_deref().unwrap_or("flying"),
         a.calibration.as_ref(),
-        !a.no_correction,
         controller,
-        safety,
-        a.time_scale,
-    )
+    )?;
+    r.seed = a.seed;
+    r.period_ns = a.period_ms.map(|ms| ms.saturating_mul(1_000_000));
+    r.start = a.start.unwrap_or_default();
+    r.correction = !a.no_correction;
+    r.safety = safety;
+    r.time_scale = a.time_scale;
+    Ok(r)
 }
 
 fn obstacles(m: &Mission) -> Vec<(f64, f64, f64)> {
@@ -331,36 +335,40 @@ fn obstacles(m: &Mission) -> Vec<(f64, f64, f64)> {
 }
 
 fn sim_record(args: SimArgs) -> Result<()> {
-    let controller = match args.controller.as_str() {
-        "all" | "paper" => ControllerChoice::MpcKf,
-        s => parse_controller(s)?,
+    // One recording is one run: one controller (default that of `run`), with the correction
+    // unless --no-correction.
+    let controller = match args.controller.as_ref().map(|c| c.0.as_slice()) {
+        None => ControllerChoice::MpcKf,
+        Some([one]) => *one,
+        Some(more) => bail!(
+            "--record records one run: choose one --controller (asked for {})",
+            more.iter()
+                .map(|c| c.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
     };
     let k = args.time_scale.unwrap_or(1.0);
-    benthic::runtime::mission::check_time_scale(k)?;
-    let recipe = recipe_of(
-        &args.scenario,
-        args.seed,
-        None,
-        "flying",
-        args.calibration.as_ref(),
-        !args.no_correction,
-        controller,
-        SafetyConfig::unattended(),
-        k,
-    )?;
+    benthic::node::mission::check_time_scale(k)?;
+    let mut recipe = cli_recipe(&args.scenario, args.calibration.as_ref(), controller)?;
+    recipe.seed = args.seed;
+    recipe.correction = !args.no_correction;
+    recipe.safety = SafetyConfig::unattended();
+    recipe.time_scale = k;
+    recipe.qp_solver = args.qp;
     record_cli::sim_record(&recipe, &args.record, args.time_scale, args.json)
 }
 
 fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
     let a = &args.mission;
-    let m = mission(a)?;
     let recipe = mission_recipe(a, ControllerChoice::MpcKf, SafetyConfig::default())?;
+    let m = recipe.mission()?;
     let mut tee = record_cli::recorders(&a.record, None, &recipe, Node::Vehicle, obstacles(&m))?;
     let summary = run_vehicle_recorded(
         VehicleOptions {
             iface: a.iface.clone().context("vehicle-sim needs --iface")?,
             mission: m,
-            calibration: load_calibration(a.calibration.as_ref())?,
+            calibration: recipe.calibration()?,
             correction: !a.no_correction,
             time_scale: a.time_scale,
             vehicle: VehicleConfig {
@@ -387,33 +395,18 @@ fn vehicle_sim(args: VehicleSimArgs) -> Result<()> {
 }
 
 fn sim(args: SimArgs) -> Result<()> {
-    let mut scenario = load_scenario(&args.scenario)?;
-    if let Some(seed) = args.seed {
-        scenario.seed = seed;
-    }
-    if let Some(qp) = &args.qp {
-        scenario.mpc.qp_solver = match qp.as_str() {
-            "clarabel" => benthic::control::QpSolver::Clarabel,
-            "dense" => benthic::control::QpSolver::Dense,
-            other => bail!("unknown --qp {other:?}; allowed: clarabel, dense"),
-        };
-        scenario
-            .mpc
-            .validate()
-            .with_context(|| format!("--qp {qp} with scenario {}", scenario.name))?;
-    }
-    let calibration = load_calibration(args.calibration.as_ref())?;
-    let controllers: Vec<ControllerChoice> = match args.controller.as_str() {
-        "all" => ControllerChoice::ALL.to_vec(),
-        "paper" => ControllerChoice::PAPER.to_vec(),
-        s => match ControllerChoice::parse(s) {
-            Some(c) => vec![c],
-            None => bail!(
-                "unknown --controller {s:?}; allowed: {}, all, paper",
-                ControllerChoice::names()
-            ),
-        },
-    };
+    let mut recipe = cli_recipe(
+        &args.scenario,
+        args.calibration.as_ref(),
+        ControllerChoice::MpcKf,
+    )?;
+    recipe.seed = args.seed;
+    recipe.qp_solver = args.qp;
+    let scenario = recipe.scenario()?;
+    let calibration = recipe.calibration()?;
+    let controllers = args
+        .controller
+        .map_or_else(|| ControllerChoice::ALL.to_vec(), |c| c.0);
     let corrections: &[bool] = if args.no_correction {
         &[false]
     } else if args.correction_only {

@@ -13,7 +13,7 @@
 //!   second (a flapping fault bit cannot flood the manager), the latest one always sent.
 //! - `STOPPING=1` at shutdown, after the final zero setpoint is on the bus.
 
-use crate::io::values::FaultBits;
+use crate::safety::FaultBits;
 use crate::safety::Mode;
 use std::time::Duration;
 

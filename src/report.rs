@@ -2,7 +2,7 @@
 //! This is shell code (it writes files); the figures come from the pure `metrics` module.
 
 use crate::fsio::{self, Replace};
-use crate::sim::runner::RunResult;
+use crate::node::runner::RunResult;
 use plotters::prelude::*;
 use serde_json::{Value, json};
 use std::fmt::Write as _;

@@ -15,7 +15,7 @@
 //! wins. A latched fault is left only by an explicit `Standby` request, after which tracking needs
 //! a `Track` request (auto-start applies to the first start only).
 
-use crate::io::values::{FaultBits, ModeRequest, StatusMode};
+use crate::inputs::ModeRequest;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -49,21 +49,73 @@ impl Mode {
         }
     }
 
-    /// The value reported in `SupervisorStatus.Mode`.
-    pub fn status(self) -> StatusMode {
-        match self {
-            Mode::Standby => StatusMode::Standby,
-            Mode::Tracking => StatusMode::Tracking,
-            Mode::Avoiding => StatusMode::Avoiding,
-            Mode::Stopping => StatusMode::Stopping,
-            Mode::Done => StatusMode::Done,
-            Mode::Fault => StatusMode::Fault,
-        }
-    }
-
     /// Tracking a route (the MPC is in charge).
     pub fn is_driving(self) -> bool {
         matches!(self, Mode::Tracking | Mode::Avoiding)
+    }
+}
+
+/// Active faults (`SupervisorStatus.Faults`, 12 bits); each bit is named in the DBC value table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+pub struct FaultBits(u16);
+
+impl FaultBits {
+    pub const NONE: Self = Self(0);
+    pub const ESTOP: Self = Self(1 << 0);
+    pub const COMMAND_TIMEOUT: Self = Self(1 << 1);
+    pub const ENCODER_TIMEOUT: Self = Self(1 << 2);
+    pub const INS_TIMEOUT: Self = Self(1 << 3);
+    pub const POSITION_STALE: Self = Self(1 << 4);
+    pub const SOLVER_FALLBACK: Self = Self(1 << 5);
+    pub const DEVIATION_LIMIT: Self = Self(1 << 6);
+    pub const SETPOINT_LIMITED: Self = Self(1 << 7);
+    pub const FRAME_REJECTS: Self = Self(1 << 8);
+    pub const ESTIMATOR_INCONSISTENT: Self = Self(1 << 9);
+    pub const ROUTE_BLOCKED: Self = Self(1 << 10);
+    pub const INTERNAL: Self = Self(1 << 11);
+    /// Every defined bit; others cannot be encoded.
+    pub const ALL: Self = Self(0x0FFF);
+
+    /// The single bits and their DBC value-table names.
+    pub const NAMED: [(FaultBits, &'static str); 12] = [
+        (Self::ESTOP, "EStop"),
+        (Self::COMMAND_TIMEOUT, "CommandTimeout"),
+        (Self::ENCODER_TIMEOUT, "EncoderTimeout"),
+        (Self::INS_TIMEOUT, "InsTimeout"),
+        (Self::POSITION_STALE, "PositionStale"),
+        (Self::SOLVER_FALLBACK, "SolverFallback"),
+        (Self::DEVIATION_LIMIT, "DeviationLimit"),
+        (Self::SETPOINT_LIMITED, "SetpointLimited"),
+        (Self::FRAME_REJECTS, "FrameRejects"),
+        (Self::ESTIMATOR_INCONSISTENT, "EstimatorInconsistent"),
+        (Self::ROUTE_BLOCKED, "RouteBlocked"),
+        (Self::INTERNAL, "Internal"),
+    ];
+
+    pub const fn from_bits(bits: u16) -> Self {
+        Self(bits)
+    }
+    pub const fn bits(self) -> u16 {
+        self.0
+    }
+    pub const fn contains(self, other: Self) -> bool {
+        self.0 & other.0 == other.0
+    }
+    pub const fn is_empty(self) -> bool {
+        self.0 == 0
+    }
+}
+
+impl std::ops::BitOr for FaultBits {
+    type Output = Self;
+    fn bitor(self, rhs: Self) -> Self {
+        Self(self.0 | rhs.0)
+    }
+}
+
+impl std::ops::BitOrAssign for FaultBits {
+    fn bitor_assign(&mut self, rhs: Self) {
+        self.0 |= rhs.0;
     }
 }
 

@@ -277,8 +277,9 @@ fn avoiding_is_tracked_like_tracking() {
 
 #[test]
 fn status_mode_and_fault_bits_match_the_contract() {
-    assert_eq!(Mode::Avoiding.status(), StatusMode::Avoiding);
-    assert_eq!(Mode::Fault.status() as i64, 5);
+    use crate::wire::values::StatusMode;
+    assert_eq!(StatusMode::of(Mode::Avoiding), StatusMode::Avoiding);
+    assert_eq!(StatusMode::of(Mode::Fault) as i64, 5);
     assert_eq!(StopReason::EStop.fault_bit(), FaultBits::ESTOP);
     assert_eq!(StopReason::LinkLost.fault_bit(), FaultBits::COMMAND_TIMEOUT);
     assert!(StopReason::RouteComplete.fault_bit().is_empty());

@@ -121,6 +121,10 @@ struct RawScenario {
     /// become obstacles the supervisor re-plans around.
     #[serde(default)]
     terrain: Option<String>,
+    /// Calibration the controller believes (TOML), relative to the scenario file; a
+    /// `--calibration` flag or a config's `calibration` wins over it.
+    #[serde(default)]
+    calibration: Option<String>,
     #[serde(default)]
     max_slope_deg: Option<f64>,
     #[serde(default)]
@@ -151,12 +155,15 @@ pub struct Scenario {
     /// Impassable slopes found in the scenario's terrain (empty without terrain).
     pub obstacles: Vec<Obstacle>,
     pub terrain_file: Option<String>,
+    /// The scenario's own `calibration = "…"` (resolved by `node::spec`).
+    pub calibration_file: Option<String>,
     pub replan: ReplanConfig,
 }
 
 impl Scenario {
     /// Parses and validates scenario TOML; `origin` names the file in every error. A terrain
-    /// file can only be one of the embedded ones (see [`Self::from_toml_str_with`]).
+    /// file can only be one of the embedded ones here: files beside the scenario are read by
+    /// `node::spec`, the one resolver of scenario files (see [`Self::from_toml_str_with`]).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ScenarioError> {
         Self::from_toml_str_with(text, origin, &|name| {
             embedded_terrain(name)
@@ -264,6 +271,7 @@ impl Scenario {
             origin: origin.to_string(),
             obstacles,
             terrain_file: raw.terrain,
+            calibration_file: raw.calibration,
             replan,
             name: raw.name,
             description: raw.description,

@@ -13,10 +13,10 @@ use crate::control::{
 use crate::correction::{Calibration, CorrectionFlag};
 use crate::estimate::{DisturbanceEstimate, EstimateError, EstimatorConfig, PoseFilter};
 use crate::inputs::{Stamped, Track};
-use crate::io::values::FaultBits;
 use crate::model::{BodyRates, Pose, VehicleParams, WheelSpeeds};
 use crate::route::path::Reference;
 use crate::route::replan::{ReplanOutcome, Replanner};
+use crate::safety::FaultBits;
 use crate::safety::{
     Mode, ModeMachine, SafetyConfig, SafetyError, StopKind, StopReason, TickEvents,
 };
@@ -28,7 +28,7 @@ mod ack;
 mod choice;
 mod faults;
 mod ingest;
-mod service;
+mod retune;
 mod watch;
 pub use choice::ControllerChoice;
 pub use faults::FailWindow;
@@ -153,13 +153,29 @@ struct OnlineReplan {
     blocked: bool,
 }
 
+/// A safety table the supervisor can run with at `period`.
+fn check_safety(cfg: &SafetyConfig, period: Duration) -> Result<(), SupervisorError> {
+    cfg.validate()?;
+    let period_s = period.as_secs_f64();
+    if cfg.command_max_age_s < period_s {
+        return Err(SupervisorError::CommandAgeBelowPeriod {
+            value_s: cfg.command_max_age_s,
+            period_s,
+        });
+    }
+    Ok(())
+}
+
 impl Supervisor {
     /// `initial_wheels` are the nominal wheel speeds the vehicle is driving at (zero from rest).
+    /// `safety` is required: there is no default table a construction path could forget to
+    /// replace (`benthic sim` passes [`SafetyConfig::unattended`], `run` its config's).
     pub fn new(
         cfg: SupervisorConfig,
         reference: Reference,
         calibration: Calibration,
         initial_wheels: WheelSpeeds,
+        safety: &SafetyConfig,
     ) -> Result<Self, SupervisorError> {
         let need = cfg.mpc.np + 1;
         if reference.len() < need {
@@ -168,6 +184,7 @@ impl Supervisor {
                 need,
             });
         }
+        check_safety(safety, cfg.period)?;
         let mpc = build_controller(&cfg)?;
         Ok(Self {
             cfg,
@@ -180,20 +197,20 @@ impl Supervisor {
             reckoned_to: Duration::ZERO,
             odometry: BodyRates::default(),
             u_prev: initial_wheels,
-            modes: ModeMachine::new(SafetyConfig::unattended().start),
+            modes: ModeMachine::new(safety.start),
             start: None,
             cycle: 0,
             counters: InputCounters::default(),
-            watch: Watchdogs::new(&SafetyConfig::unattended()),
-            ack: ack::DriveAck::new(&SafetyConfig::unattended()),
-            gate: CommandGate::new(&SafetyConfig::unattended()),
+            watch: Watchdogs::new(safety),
+            ack: ack::DriveAck::new(safety),
+            gate: CommandGate::new(safety),
             pending_estop: false,
             segment_ends: Vec::new(),
             link_hold_at: None,
             fast_step: None,
-            fast_stop_ticks: SafetyConfig::unattended().fast_stop_ticks,
+            fast_stop_ticks: safety.fast_stop_ticks,
             replan: None,
-            safety_start: SafetyConfig::unattended().start,
+            safety_start: safety.start,
         })
     }
 
@@ -259,26 +276,6 @@ impl Supervisor {
                 rp.blocked = true;
             }
         }
-    }
-
-    /// Replaces the safety configuration ([`SafetyConfig::unattended`] by default: auto-start,
-    /// no surface-link watchdog — what `benthic sim` runs with). Call before the first step.
-    pub fn with_safety(mut self, cfg: &SafetyConfig) -> Result<Self, SupervisorError> {
-        cfg.validate()?;
-        let period_s = self.cfg.period.as_secs_f64();
-        if cfg.command_max_age_s < period_s {
-            return Err(SupervisorError::CommandAgeBelowPeriod {
-                value_s: cfg.command_max_age_s,
-                period_s,
-            });
-        }
-        self.modes = ModeMachine::new(cfg.start);
-        self.watch = Watchdogs::new(cfg);
-        self.ack = ack::DriveAck::new(cfg);
-        self.gate.set_max_age(cfg);
-        self.fast_stop_ticks = cfg.fast_stop_ticks;
-        self.safety_start = cfg.start;
-        Ok(self)
     }
 
     /// Authenticates surface commands with `verifier` (a key ring and the freshness persisted

@@ -6,9 +6,9 @@
 //! shares).
 
 use benthic::inputs::{SensorInput, Track};
-use benthic::io::crc::frame_crc;
-use benthic::io::dbc::{Codec, MessageKind};
-use benthic::io::frame::{
+use benthic::wire::crc::frame_crc;
+use benthic::wire::dbc::{Codec, MessageKind};
+use benthic::wire::frame::{
     Attitude, Decoded, FaultBits, FrameError, ModeRequest, MotorSetpoint, RawFrame, StatusMode,
     SupervisorStatus, SurfaceCommand,
 };

@@ -3,7 +3,7 @@
 //! that parses to the same frame.
 #![no_main]
 
-use benthic::io::candump::{parse_line, parse_log};
+use benthic::wire::candump::{parse_line, parse_log};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {

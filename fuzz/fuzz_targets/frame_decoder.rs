@@ -2,8 +2,8 @@
 #![no_main]
 
 use benthic::inputs::SensorInput;
-use benthic::io::dbc::Codec;
-use benthic::io::frame::{Decoded, RawFrame};
+use benthic::wire::dbc::Codec;
+use benthic::wire::frame::{Decoded, RawFrame};
 use libfuzzer_sys::fuzz_target;
 use std::sync::OnceLock;
 use std::time::Duration;

@@ -4,7 +4,7 @@
 
 use benthic::calibrate::{InputKind, parse_log};
 use benthic::correction::Calibration;
-use benthic::io::dbc::Codec;
+use benthic::wire::dbc::Codec;
 use benthic::route::terrain::Terrain;
 use benthic::scenario::Scenario;
 use libfuzzer_sys::fuzz_target;

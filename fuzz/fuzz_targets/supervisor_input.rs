@@ -10,13 +10,13 @@
 
 use benthic::correction::Calibration;
 use benthic::inputs::Track;
-use benthic::io::dbc::Codec;
-use benthic::io::frame::{Decoded, FaultBits, RawFrame};
-use benthic::record::{RecordError, RecordSummary, Recorder};
-use benthic::runtime::core::{RuntimeCore, Tick};
-use benthic::runtime::inproc::InProcLoop;
-use benthic::runtime::mission::{Mission, StartMode};
-use benthic::runtime::vehicle::{VehicleConfig, VehicleSim};
+use benthic::wire::dbc::Codec;
+use benthic::wire::frame::{Decoded, FaultBits, RawFrame};
+use benthic::node::observe::Observer;
+use benthic::node::core::{RuntimeCore, Tick};
+use benthic::node::inproc::InProcLoop;
+use benthic::node::mission::{Mission, StartMode};
+use benthic::node::vehicle::{VehicleConfig, VehicleSim};
 use benthic::safety::{Mode, SafetyConfig, StopReason};
 use benthic::scenario::Scenario;
 use benthic::supervisor::{ControllerChoice, Supervisor};
@@ -62,7 +62,7 @@ struct Check {
     ticks: u64,
 }
 
-impl Recorder for Check {
+impl Observer for Check {
     fn rx(&mut self, _: &RawFrame, _: Duration) {}
     fn tx(&mut self, _: &RawFrame, _: Duration) {}
     fn tick(&mut self, _: Duration, t: &Tick, _: &Supervisor) {
@@ -91,9 +91,6 @@ impl Recorder for Check {
             Some(why) => assert!(GARBAGE_CAN_CAUSE.contains(&why), "stopped: {why:?}"),
             None => assert_eq!(t.out.mode, Mode::Tracking),
         }
-    }
-    fn finish(&mut self) -> Result<RecordSummary, RecordError> {
-        Ok(RecordSummary::default())
     }
 }
 

@@ -7,9 +7,9 @@ use benthic::auth::{
     FreshnessState, RESERVE_STEP, Signer, generate_key_file, load_key_ring, load_state, save_state,
 };
 use benthic::fsio::Replace;
-use benthic::io::dbc::Codec;
-use benthic::io::socket::to_can_frame;
-use benthic::io::values::ModeRequest;
+use benthic::runtime::socket::to_can_frame;
+use benthic::wire::dbc::Codec;
+use benthic::wire::values::ModeRequest;
 use socketcan::{CanSocket, Socket};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -111,7 +111,7 @@ pub fn command(args: &CommandArgs) -> Result<()> {
             args.interval_ms
         );
     }
-    benthic::runtime::check_iface(&args.iface)?;
+    benthic::wire::bus::check_iface(&args.iface)?;
     let codec = match &args.dbc {
         Some(p) => {
             let text = benthic::fsio::read_text(p, "DBC", benthic::fsio::limit::CONFIG_BYTES)?;

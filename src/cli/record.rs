@@ -3,16 +3,20 @@
 //! `sim --record` loop with signal handling and optional pacing, and `benthic replay`.
 
 use anyhow::{Context, Result, bail};
-use benthic::io::clock::{Clock, MonotonicClock};
+use benthic::config::DeployConfig;
+use benthic::config::flags::RunFlags;
+use benthic::node::clock::Clock;
+use benthic::node::inproc::InProcLoop;
+use benthic::node::mission::StartMode;
+use benthic::node::mission::check_time_scale;
+use benthic::node::recipe::RunRecipe;
 use benthic::record::candump_sink::CandumpRecorder;
 use benthic::record::mcap_sink::{McapConfig, McapRecorder, Node};
-use benthic::record::recipe::{RunRecipe, Source};
-use benthic::record::{Recorder, Tee};
+use benthic::record::{Observer, Recorder, Tee};
 use benthic::replay::driver::{CheckOptions, replay_with};
-use benthic::replay::{Format, Log, candump_log, detect, mcap_log, onto};
-use benthic::runtime::inproc::InProcLoop;
-use benthic::runtime::mission::check_time_scale;
-use benthic::safety::{SafetyConfig, StartPolicy};
+use benthic::replay::{Format, Log, candump_log, detect, mcap_log};
+use benthic::runtime::replay_onto as onto;
+use benthic::runtime::wall_clock::MonotonicClock;
 use benthic::supervisor::ControllerChoice;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -219,12 +223,12 @@ pub struct ReplayArgs {
     /// candump logs (no recipe inside): the recorded run's configuration, as for `run`.
     #[arg(long, default_value = "case1")]
     pub scenario: String,
-    #[arg(long, default_value = "mpc-kf")]
-    pub controller: String,
+    #[arg(long, value_enum, default_value = "mpc-kf")]
+    pub controller: ControllerChoice,
     #[arg(long)]
     pub period_ms: Option<u64>,
-    #[arg(long, default_value = "flying")]
-    pub start: String,
+    #[arg(long, value_enum, default_value = "flying")]
+    pub start: StartMode,
     #[arg(long)]
     pub calibration: Option<PathBuf>,
     #[arg(long)]
@@ -408,98 +412,27 @@ fn read(path: &std::path::Path, what: &'static str) -> Result<String> {
     )?)
 }
 
-/// Where a scenario spec comes from, as `load_scenario` resolves it.
-pub fn scenario_source(spec: &str) -> Result<Source> {
-    let path = std::path::Path::new(spec);
-    Ok(if spec.ends_with(".toml") || path.exists() {
-        Source::Text {
-            origin: path.display().to_string(),
-            text: read(path, "scenario")?,
-        }
-    } else {
-        Source::Builtin(spec.to_string())
-    })
-}
-
-pub fn calibration_source(path: Option<&PathBuf>) -> Result<Source> {
-    Ok(match path {
-        Some(p) => Source::Text {
-            origin: p.display().to_string(),
-            text: read(p, "calibration")?,
-        },
-        None => Source::Builtin(benthic::record::recipe::DEFAULT_CALIBRATION.to_string()),
-    })
-}
-
-/// The recipe of a run: what a recording stores to rebuild its core.
-#[allow(clippy::too_many_arguments)]
-pub fn recipe_of(
-    scenario: &str,
-    seed: Option<u64>,
-    period_ms: Option<u64>,
-    start: &str,
-    calibration: Option<&PathBuf>,
-    correction: bool,
-    controller: ControllerChoice,
-    safety: SafetyConfig,
-    time_scale: f64,
-) -> Result<RunRecipe> {
-    Ok(RunRecipe {
-        scenario: scenario_source(scenario)?,
-        seed,
-        period_ns: period_ms.map(|ms| ms.saturating_mul(1_000_000)),
-        start: start.to_string(),
-        controller,
-        correction,
-        calibration: calibration_source(calibration)?,
-        safety,
-        time_scale,
-        command_auth: None,
-    })
-}
-
-pub fn parse_controller(s: &str) -> Result<ControllerChoice> {
-    ControllerChoice::parse(s).with_context(|| {
-        format!(
-            "unknown --controller {s:?}; allowed: {}",
-            ControllerChoice::names()
-        )
-    })
-}
-
-/// The configuration of a candump log's run, from `benthic replay`'s options.
+/// The configuration of a candump log's run (no recipe inside), from `benthic replay`'s
+/// options: built exactly as `benthic run` builds its configuration from the same flags.
 pub fn replay_recipe(a: &ReplayArgs) -> Result<RunRecipe> {
-    recipe_of(
-        &a.scenario,
-        a.seed,
-        a.period_ms,
-        &a.start,
-        a.calibration.as_ref(),
-        !a.no_correction,
-        parse_controller(&a.controller)?,
-        load_safety(a.safety.as_ref(), a.auto_start, a.link_timeout_s)?,
-        a.time_scale,
-    )
-}
-
-pub fn load_safety(
-    path: Option<&PathBuf>,
-    auto_start: bool,
-    link_timeout_s: Option<f64>,
-) -> Result<SafetyConfig> {
-    let mut safety = match path {
-        Some(p) => {
-            let text = read(p, "safety config")?;
-            toml::from_str::<SafetyConfig>(&text)
-                .with_context(|| format!("{}: invalid safety config", p.display()))?
-        }
-        None => SafetyConfig::default(),
+    let safety = match &a.safety {
+        Some(p) => Some((p.clone(), read(p, "safety config")?)),
+        None => None,
     };
-    if auto_start {
-        safety.start = StartPolicy::Auto;
-    }
-    if let Some(t) = link_timeout_s {
-        safety.link_timeout_s = t;
-    }
-    Ok(safety)
+    let flags = RunFlags {
+        scenario: Some(a.scenario.clone()),
+        period_ms: a.period_ms,
+        start: Some(a.start),
+        seed: a.seed,
+        calibration: a.calibration.clone(),
+        no_correction: a.no_correction,
+        controller: Some(a.controller),
+        safety,
+        auto_start: a.auto_start,
+        link_timeout_s: a.link_timeout_s,
+        ..RunFlags::default()
+    };
+    let cwd = std::env::current_dir().context("cannot read the working directory")?;
+    let cfg = DeployConfig::from_overrides(&flags.overrides(&cwd)?)?;
+    Ok(cfg.recipe(a.time_scale))
 }

@@ -1,7 +1,6 @@
 //! The vehicle side of the command line: `benthic run` (the deployment config, its flags, the
 //! command key and freshness state, the recording) and `benthic check-config`.
 
-use crate::record_cli::recipe_of;
 use crate::{MissionArgs, fault_specs, obstacles, record_cli, seconds};
 use anyhow::{Context, Result};
 use benthic::config::effective::Effective;
@@ -9,10 +8,10 @@ use benthic::config::flags::RunFlags;
 use benthic::config::{DeployConfig, Overrides};
 use benthic::fsio;
 use benthic::record::mcap_sink::Node;
-use benthic::record::recipe::RunRecipe;
 use benthic::runtime::service::Service;
 use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::{RunOptions, run_supervisor_with};
+use benthic::supervisor::ControllerChoice;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -34,9 +33,9 @@ pub struct RunArgs {
     /// Deployment config (benthic.toml); the other flags override it. SIGHUP re-reads it.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti (default mpc-kf)
-    #[arg(long)]
-    controller: Option<String>,
+    /// The controller (default: the config's [controller] kind, else mpc-kf).
+    #[arg(long, value_enum)]
+    controller: Option<ControllerChoice>,
     /// Safety configuration TOML (timeouts, start policy; see docs/can.md).
     #[arg(long)]
     safety: Option<PathBuf>,
@@ -113,11 +112,11 @@ fn run_overrides(args: &RunArgs) -> Result<Overrides> {
         iface: a.iface.clone(),
         scenario: a.scenario.clone(),
         period_ms: a.period_ms,
-        start: a.start.clone(),
+        start: a.start,
         seed: a.seed,
         calibration: a.calibration.clone(),
         no_correction: a.no_correction,
-        controller: args.controller.clone(),
+        controller: args.controller,
         safety,
         auto_start: args.auto_start,
         link_timeout_s: args.link_timeout_s,
@@ -126,31 +125,6 @@ fn run_overrides(args: &RunArgs) -> Result<Overrides> {
     };
     let cwd = std::env::current_dir().context("cannot read the working directory")?;
     Ok(flags.overrides(&cwd)?)
-}
-
-/// The recipe stored in a recording of `run`: the effective scenario source (relative to the
-/// config file), controller, calibration and safety of the deployment config.
-fn deploy_recipe(
-    cfg: &DeployConfig,
-    config_path: Option<&std::path::Path>,
-    time_scale: f64,
-) -> Result<RunRecipe> {
-    let m = &cfg.mission_section;
-    let scenario = match config_path.and_then(std::path::Path::parent) {
-        Some(dir) if m.scenario.ends_with(".toml") => dir.join(&m.scenario).display().to_string(),
-        _ => m.scenario.clone(),
-    };
-    recipe_of(
-        &scenario,
-        m.seed,
-        m.period_ms,
-        &m.start,
-        cfg.calibration_path.as_ref(),
-        cfg.controller.correction,
-        cfg.controller.kind,
-        cfg.safety.clone(),
-        time_scale,
-    )
 }
 
 pub fn run_on_can(args: RunArgs) -> Result<()> {
@@ -177,10 +151,10 @@ pub fn run_on_can(args: RunArgs) -> Result<()> {
     let service = Service::systemd(&cfg, reload, a.time_scale, hang_after);
     let codec = cfg.codec()?;
     let auth = command_auth(&cfg)?;
-    let mut recipe = deploy_recipe(&cfg, args.config.as_deref(), a.time_scale)?;
+    let mut recipe = cfg.recipe(a.time_scale);
     recipe.command_auth = auth
         .as_ref()
-        .map(|a| benthic::record::recipe::RecipeAuth::of(&a.verifier));
+        .map(|a| benthic::node::recipe::RecipeAuth::of(&a.verifier));
     let mut tee = record_cli::recorders(
         &a.record,
         args.candump

@@ -47,7 +47,7 @@ pub struct MissionView {
     pub period_s: f64,
     pub cycles: usize,
     pub speed_mps: f64,
-    pub start: String,
+    pub start: crate::node::mission::StartMode,
     pub seed: u64,
 }
 
@@ -74,12 +74,12 @@ impl Effective {
         Self {
             config: c.origin.clone(),
             calibration: CalibrationView {
-                source: c
-                    .calibration_path
-                    .as_ref()
-                    .map_or_else(|| "embedded".into(), |p| p.display().to_string()),
+                source: match &c.calibration_source {
+                    crate::node::spec::Source::Builtin(_) => "embedded".into(),
+                    crate::node::spec::Source::Text { origin, .. } => origin.clone(),
+                },
                 name: c.calibration.name.clone(),
-                sha256: c.calibration_sha256.clone(),
+                sha256: c.calibration_source.sha256(),
             },
             vehicle: VehicleView {
                 name: c.vehicle.name.clone(),
@@ -88,11 +88,11 @@ impl Effective {
             mission: MissionView {
                 scenario: s.origin.clone(),
                 scenario_name: s.name.clone(),
-                scenario_sha256: c.scenario_sha256.clone(),
+                scenario_sha256: c.scenario_source.sha256(),
                 period_s: s.period_s(),
                 cycles: s.cycles,
                 speed_mps: s.speed_mps,
-                start: c.mission_section.start.clone(),
+                start: c.mission_section.start,
                 seed: s.seed,
             },
             controller: ControllerView {

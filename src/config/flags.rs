@@ -8,8 +8,6 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum FlagError {
-    #[error("unknown --controller {0:?}; allowed: {names}", names = crate::supervisor::ControllerChoice::names())]
-    Controller(String),
     #[error("{flag} = {value} is too large; allowed 0..=9223372036854775807")]
     TooLarge { flag: &'static str, value: u64 },
     #[error("--safety {path}: {message}")]
@@ -22,11 +20,11 @@ pub struct RunFlags {
     pub iface: Option<String>,
     pub scenario: Option<String>,
     pub period_ms: Option<u64>,
-    pub start: Option<String>,
+    pub start: Option<crate::node::mission::StartMode>,
     pub seed: Option<u64>,
     pub calibration: Option<PathBuf>,
     pub no_correction: bool,
-    pub controller: Option<String>,
+    pub controller: Option<crate::supervisor::ControllerChoice>,
     /// `--safety FILE`: its text, laid over `[safety]`.
     pub safety: Option<(PathBuf, String)>,
     pub auto_start: bool,
@@ -47,18 +45,18 @@ impl RunFlags {
             o.set("can.iface", i.as_str());
         }
         if let Some(s) = &self.scenario {
-            let p = Path::new(s);
-            // As `sim`: a .toml name or an existing path is a file, anything else a built-in.
-            if s.ends_with(".toml") || cwd.join(p).exists() {
-                o.set("mission.scenario", abs(p));
-            } else {
+            // The one rule (`node::spec`): a built-in name stays a name, anything else is a
+            // file, relative to the working directory.
+            if crate::node::spec::is_builtin_scenario(s) {
                 o.set("mission.scenario", s.as_str());
+            } else {
+                o.set("mission.scenario", abs(Path::new(s)));
             }
         }
         if let Some(ms) = self.period_ms {
             o.set("mission.period_ms", int("--period-ms", ms)?);
         }
-        if let Some(st) = &self.start {
+        if let Some(st) = self.start {
             o.set("mission.start", st.as_str());
         }
         if let Some(seed) = self.seed {
@@ -70,10 +68,7 @@ impl RunFlags {
         if self.no_correction {
             o.set("controller.correction", false);
         }
-        if let Some(c) = &self.controller {
-            if crate::supervisor::ControllerChoice::parse(c).is_none() {
-                return Err(FlagError::Controller(c.clone()));
-            }
+        if let Some(c) = self.controller {
             o.set("controller.kind", c.as_str());
         }
         if let Some((path, text)) = &self.safety {
@@ -110,7 +105,7 @@ mod tests {
             iface: Some("vcan5".into()),
             scenario: Some("missions/m.toml".into()),
             period_ms: Some(100),
-            controller: Some("mpc-akf".into()),
+            controller: Some(crate::supervisor::ControllerChoice::MpcAkf),
             safety: Some(("s.toml".into(), "encoder_timeout_s = 0.5\n".into())),
             auto_start: true,
             no_correction: true,
@@ -152,14 +147,6 @@ mod tests {
         assert_eq!(
             c.controller.kind,
             crate::supervisor::ControllerChoice::MpcAkf
-        );
-        assert!(
-            RunFlags {
-                controller: Some("pid".into()),
-                ..RunFlags::default()
-            }
-            .overrides(Path::new("/"))
-            .is_err()
         );
         assert_eq!(
             RunFlags {

@@ -21,17 +21,17 @@ pub mod sections;
 use crate::control::{ControlError, MpcConfig, NmpcConfig};
 use crate::correction::Calibration;
 use crate::estimate::{EstimateError, EstimatorConfig};
-use crate::io::dbc::Codec;
 use crate::model::{ModelError, VehicleParams};
-use crate::runtime::mission::{Mission, StartMode};
+use crate::node::mission::Mission;
+use crate::node::spec::{self, Source};
 use crate::safety::{SafetyConfig, SafetyError};
-use crate::scenario::{Scenario, embedded_terrain};
+use crate::scenario::Scenario;
+use crate::wire::dbc::Codec;
 use collect::{Issue, Issues, Validator, key_of_field, section};
 use sections::{
     CanSection, ControllerSection, FieldError, MissionSection, RecordingConfig, SecuritySection,
     VehicleIdentity,
 };
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 use thiserror::Error;
@@ -71,20 +71,7 @@ fn render_issues(origin: &str, issues: &[Issue]) -> String {
     )
 }
 
-/// Reads the files a config refers to.
-pub trait FileSource {
-    fn read(&self, path: &Path) -> Result<String, String>;
-}
-
-/// The real file system.
-pub struct Fs;
-
-impl FileSource for Fs {
-    fn read(&self, path: &Path) -> Result<String, String> {
-        crate::fsio::read_text(path, "file", crate::fsio::limit::CONFIG_BYTES)
-            .map_err(|e| e.to_string())
-    }
-}
+pub use crate::node::spec::{FileSource, Fs};
 
 /// Values set on the command line, laid over the file (dotted path → value). Paths given here
 /// must already be absolute or relative to the working directory the caller resolved.
@@ -124,11 +111,13 @@ pub struct DeployConfig {
     pub origin: String,
     pub vehicle: VehicleIdentity,
     pub calibration: Calibration,
-    /// The calibration file, or `None` for the embedded paper-2024 calibration.
-    pub calibration_path: Option<PathBuf>,
-    pub calibration_sha256: String,
+    /// Where the calibration came from (this file's `calibration`, the scenario's own, or the
+    /// embedded paper-2024 calibration), with its text.
+    pub calibration_source: Source,
     pub mission_section: MissionSection,
-    pub scenario_sha256: String,
+    /// The scenario `[mission] scenario` names, with the files it names (what a recording of
+    /// this config stores).
+    pub scenario_source: Source,
     /// The scenario with the file's vehicle, MPC, NMPC and estimator settings laid over it,
     /// resampled to the control period.
     pub mission: Mission,
@@ -140,13 +129,6 @@ pub struct DeployConfig {
     pub recording: RecordingConfig,
     /// `command_key` resolved against the config file's directory.
     pub security: SecuritySection,
-}
-
-fn sha256_hex(text: &str) -> String {
-    Sha256::digest(text.as_bytes())
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
 }
 
 fn model_key(e: &ModelError) -> Option<String> {
@@ -199,37 +181,16 @@ fn string_at<'a>(issues: &mut Issues, field: &str, v: &'a toml::Value) -> Option
     }
 }
 
-/// Whether a scenario spec names a file (else a built-in).
-fn is_file_spec(spec: &str) -> bool {
-    spec.ends_with(".toml") || spec.contains('/')
-}
-
+/// The scenario `[mission] scenario` names (relative to the config file), as `node::spec`
+/// resolves every scenario spec.
 fn load_scenario(
-    spec: &str,
+    spec_text: &str,
     base_dir: &Path,
     files: &dyn FileSource,
-) -> Result<(Scenario, String), String> {
-    if !is_file_spec(spec) {
-        let s = Scenario::builtin(spec).map_err(|e| e.to_string())?;
-        let text = crate::scenario::BUILTIN
-            .iter()
-            .find(|(n, _)| *n == spec)
-            .map_or("", |(_, t)| *t);
-        return Ok((s, sha256_hex(text)));
-    }
-    let path = base_dir.join(spec);
-    let text = files
-        .read(&path)
-        .map_err(|e| format!("cannot read scenario {}: {e}", path.display()))?;
-    let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-    let read_terrain = |name: &str| -> Result<String, String> {
-        files
-            .read(&dir.join(name))
-            .or_else(|e| embedded_terrain(name).map(str::to_string).ok_or(e))
-    };
-    let s = Scenario::from_toml_str_with(&text, &path.display().to_string(), &read_terrain)
-        .map_err(|e| e.to_string())?;
-    Ok((s, sha256_hex(&text)))
+) -> Result<(Scenario, Source), String> {
+    let source = spec::scenario_source(spec_text, base_dir, files).map_err(|e| e.to_string())?;
+    let s = source.scenario().map_err(|e| e.to_string())?;
+    Ok((s, source))
 }
 
 impl DeployConfig {
@@ -279,27 +240,14 @@ impl DeployConfig {
             }
         }
 
-        // Calibration.
-        let mut calibration = Some(Calibration::paper_2024());
-        let mut calibration_path = None;
-        let mut calibration_sha256 = String::from("embedded");
+        // Calibration: this file's, else the scenario's own (below), else the embedded one.
+        let mut explicit_calibration: Option<Option<Source>> = Some(None);
         if let Some(v) = root.get("calibration") {
-            calibration = None;
+            explicit_calibration = None;
             if let Some(p) = string_at(&mut issues, "calibration", v) {
-                let path = base_dir.join(p);
-                match files.read(&path) {
-                    Err(e) => issues.push(
-                        "calibration",
-                        format!("cannot read calibration file {}: {e}", path.display()),
-                    ),
-                    Ok(t) => match Calibration::from_toml_str(&t, &path.display().to_string()) {
-                        Ok(c) => {
-                            calibration = Some(c);
-                            calibration_sha256 = sha256_hex(&t);
-                            calibration_path = Some(path);
-                        }
-                        Err(e) => issues.push("calibration", e),
-                    },
+                match spec::calibration_source(Some(Path::new(p)), base_dir, files) {
+                    Ok(src) => explicit_calibration = Some(Some(src)),
+                    Err(e) => issues.push("calibration", e),
                 }
             }
         }
@@ -323,6 +271,21 @@ impl DeployConfig {
                     None
                 }
             }
+        });
+        let calibration_source = match (&explicit_calibration, &scenario) {
+            (Some(explicit), Some((_, scenario_source))) => Some(spec::effective_calibration(
+                explicit.clone(),
+                scenario_source,
+            )),
+            _ => None,
+        };
+        let calibration = calibration_source.as_ref().and_then(|c| {
+            let field = if matches!(explicit_calibration, Some(Some(_))) {
+                "calibration"
+            } else {
+                "mission.scenario"
+            };
+            c.calibration().map_err(|e| issues.push(field, e)).ok()
         });
         let (base_vehicle, base_mpc, base_nmpc, base_est) = match &scenario {
             Some((s, _)) => (s.vehicle, s.mpc.clone(), s.nmpc.clone(), s.estimator),
@@ -486,8 +449,9 @@ impl DeployConfig {
 
         let (
             Some(calibration),
+            Some(calibration_source),
             Some(mission_section),
-            Some((mut scenario, scenario_sha256)),
+            Some((mut scenario, scenario_source)),
             Some(vehicle_id),
             Some(vehicle),
             Some(controller),
@@ -501,6 +465,7 @@ impl DeployConfig {
             true,
         ) = (
             calibration,
+            calibration_source,
             mission_section,
             scenario,
             identity,
@@ -538,7 +503,7 @@ impl DeployConfig {
         scenario.mpc = mpc;
         scenario.nmpc = nmpc;
         scenario.estimator = estimator;
-        let start = StartMode::parse(&mission_section.start).unwrap_or(StartMode::Flying);
+        let start = mission_section.start;
         let period = mission_section.period_ms.map(Duration::from_millis);
         let mission = Mission::new(scenario, period, start).map_err(|e| {
             invalid(vec![Issue {
@@ -562,10 +527,9 @@ impl DeployConfig {
             origin: origin.to_string(),
             vehicle: vehicle_id,
             calibration,
-            calibration_path,
-            calibration_sha256,
+            calibration_source,
             mission_section,
-            scenario_sha256,
+            scenario_source,
             mission,
             controller,
             safety,
@@ -576,8 +540,27 @@ impl DeployConfig {
         })
     }
 
+    /// The recipe of a run of this configuration (what its recording stores): the scenario and
+    /// calibration exactly as read here (texts included), the controller and the safety table.
+    pub fn recipe(&self, time_scale: f64) -> crate::node::recipe::RunRecipe {
+        let m = &self.mission_section;
+        crate::node::recipe::RunRecipe {
+            scenario: self.scenario_source.clone(),
+            seed: m.seed,
+            period_ns: m.period_ms.map(|ms| ms.saturating_mul(1_000_000)),
+            start: m.start,
+            controller: self.controller.kind,
+            correction: self.controller.correction,
+            calibration: self.calibration_source.clone(),
+            safety: self.safety.clone(),
+            time_scale,
+            qp_solver: None,
+            command_auth: None,
+        }
+    }
+
     /// The CAN codec: the configured DBC or the embedded one.
-    pub fn codec(&self) -> Result<Codec, crate::io::dbc::DbcError> {
+    pub fn codec(&self) -> Result<Codec, crate::wire::dbc::DbcError> {
         match &self.dbc {
             Some((path, text)) => Codec::from_dbc_str(text, &path.display().to_string()),
             None => Codec::embedded(),
@@ -585,8 +568,8 @@ impl DeployConfig {
     }
 
     /// The `[can]` link settings.
-    pub fn link(&self) -> crate::io::link::LinkConfig {
-        crate::io::link::LinkConfig {
+    pub fn link(&self) -> crate::wire::bus::LinkConfig {
+        crate::wire::bus::LinkConfig {
             tx_queue: self.can.tx_queue,
             backoff_min: Duration::from_millis(self.can.reopen_min_ms),
             backoff_max: Duration::from_millis(self.can.reopen_max_ms),

@@ -2,6 +2,7 @@
 //! `[mission]`, `[controller]`, `[can]` and `[recording]`, each with defaults and a validation
 //! that names the field, its value and the allowed range.
 
+use crate::node::mission::StartMode;
 use crate::supervisor::ControllerChoice;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -67,8 +68,7 @@ pub struct MissionSection {
     /// Control period override in ms (default: the scenario's `period_s`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub period_ms: Option<u64>,
-    /// `flying` or `rest`.
-    pub start: String,
+    pub start: StartMode,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub seed: Option<u64>,
 }
@@ -78,7 +78,7 @@ impl Default for MissionSection {
         Self {
             scenario: "case1".into(),
             period_ms: None,
-            start: "flying".into(),
+            start: StartMode::Flying,
             seed: None,
         }
     }
@@ -97,9 +97,6 @@ impl MissionSection {
             && !(10..=10_000).contains(&p)
         {
             return Err(bad("period_ms", p, "10..=10000 ms"));
-        }
-        if !matches!(self.start.as_str(), "flying" | "rest") {
-            return Err(bad("start", format!("{:?}", self.start), "flying, rest"));
         }
         Ok(())
     }
@@ -166,7 +163,7 @@ impl Default for CanSection {
 
 impl CanSection {
     pub fn validate(&self) -> Result<(), FieldError> {
-        if crate::runtime::check_iface(&self.iface).is_err() {
+        if crate::wire::bus::check_iface(&self.iface).is_err() {
             return Err(bad(
                 "iface",
                 format!("{:?}", self.iface),
@@ -321,12 +318,10 @@ mod tests {
         .validate()
         .expect_err("relative");
         assert!(e.to_string().contains("absolute path"), "{e}");
-        let e = MissionSection {
-            start: "sideways".into(),
-            ..MissionSection::default()
-        }
-        .validate()
-        .expect_err("start");
-        assert!(e.to_string().contains("flying, rest"), "{e}");
+        let e = toml::from_str::<MissionSection>("start = \"sideways\"").expect_err("start");
+        assert!(
+            e.to_string().contains("flying") && e.to_string().contains("rest"),
+            "{e}"
+        );
     }
 }

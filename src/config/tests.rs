@@ -42,7 +42,10 @@ fn an_empty_file_is_the_vehicle_defaults() {
     );
     assert_eq!(c.safety, SafetyConfig::default());
     assert_eq!(c.mission.scenario.name, "case1");
-    assert!(c.calibration_path.is_none());
+    assert_eq!(
+        c.calibration_source,
+        crate::node::spec::Source::Builtin("paper-2024".into())
+    );
     assert!(!c.recording.enabled);
 }
 
@@ -118,10 +121,10 @@ fn referenced_files_resolve_against_the_config_directory() {
         &Overrides::default(),
     )
     .expect("valid");
-    assert_eq!(
-        c.calibration_path.as_deref(),
-        Some(Path::new("/etc/benthic/cal.toml"))
-    );
+    assert!(matches!(
+        &c.calibration_source,
+        crate::node::spec::Source::Text { origin, .. } if origin == "/etc/benthic/cal.toml"
+    ));
     assert_eq!(c.mission.scenario.origin, "/etc/benthic/missions/m.toml");
     let e = DeployConfig::from_toml_str(
         "calibration = \"gone.toml\"\n",
@@ -136,6 +139,62 @@ fn referenced_files_resolve_against_the_config_directory() {
             .contains("x.toml: calibration: cannot read calibration file /etc/benthic/gone.toml"),
         "{e}"
     );
+}
+
+#[test]
+fn a_scenario_names_its_terrain_and_calibration_and_the_recipe_carries_them() {
+    let mut files = MapFiles::default();
+    let cal = include_str!("../../calibration/paper-2024.toml")
+        .replace("name = \"paper-2024\"", "name = \"mission-cal\"");
+    files
+        .0
+        .insert(PathBuf::from("/etc/benthic/missions/cal.toml"), cal.clone());
+    files.0.insert(
+        PathBuf::from("/etc/benthic/missions/grid.asc"),
+        include_str!("../../tests/data/case2-terrain.asc").to_string(),
+    );
+    files.0.insert(
+        PathBuf::from("/etc/benthic/missions/m.toml"),
+        format!(
+            "calibration = \"cal.toml\"\n{}",
+            include_str!("../../scenarios/case2.toml").replace("case2-terrain.asc", "grid.asc")
+        ),
+    );
+    let c = DeployConfig::from_toml_str(
+        "[mission]\nscenario = \"missions/m.toml\"\n",
+        "x.toml",
+        Path::new("/etc/benthic"),
+        &files,
+        &Overrides::default(),
+    )
+    .expect("valid");
+    assert_eq!(
+        c.calibration.name, "mission-cal",
+        "the scenario's own calibration"
+    );
+    assert!(
+        !c.mission.scenario.obstacles.is_empty(),
+        "the grid beside it"
+    );
+    // The recipe a recording of this config stores rebuilds the same mission with no files.
+    let r = crate::node::recipe::RunRecipe::from_json(&c.recipe(1.0).to_json()).expect("json");
+    let s = r.scenario().expect("from the recipe alone");
+    assert_eq!(s.obstacles, c.mission.scenario.obstacles);
+    assert_eq!(r.calibration().expect("calibration").name, "mission-cal");
+    // The config's own calibration wins over the scenario's.
+    files.0.insert(
+        PathBuf::from("/etc/benthic/cal.toml"),
+        include_str!("../../calibration/paper-2024.toml").to_string(),
+    );
+    let c = DeployConfig::from_toml_str(
+        "calibration = \"cal.toml\"\n[mission]\nscenario = \"missions/m.toml\"\n",
+        "x.toml",
+        Path::new("/etc/benthic"),
+        &files,
+        &Overrides::default(),
+    )
+    .expect("valid");
+    assert_eq!(c.calibration.name, "paper-2024");
 }
 
 #[test]

@@ -32,7 +32,7 @@ pub enum QpForm {
 }
 
 /// Which solver takes the condensed QP.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum QpSolver {
     /// Clarabel (persistent solver updated in place) for both forms.
@@ -116,11 +116,12 @@ pub struct MpcConfig {
     pub qp_solver: QpSolver,
     /// Starting point of each dense solve (ignored by Clarabel).
     pub dense_warm_start: WarmStart,
-    /// Clarabel iteration budget. Exact solves take ~12–16 iterations; 50 leaves room for
-    /// hard steps while bounding the worst case.
+    /// The solver budget, in iterations (Clarabel and the dense path): deterministic, so a
+    /// cycle's outcome never depends on how busy the host is and a replay decides the same.
+    /// Exact solves take ~12–16 iterations; 50 leaves room for hard steps while bounding the
+    /// worst case. (There is no wall-clock time limit: the runtime's deadline monitor measures
+    /// the tick.)
     pub max_iter: u32,
-    /// Fraction of the control period given to Clarabel as `time_limit`.
-    pub time_limit_fraction: f64,
     /// K: consecutive solver failures bridged by the shifted previous plan before the
     /// controller reports `Exhausted` and decelerates.
     pub max_consecutive_failures: u32,
@@ -144,7 +145,6 @@ impl Default for MpcConfig {
             qp_solver: QpSolver::Dense,
             dense_warm_start: WarmStart::PrimalDual,
             max_iter: 50,
-            time_limit_fraction: 0.5,
             max_consecutive_failures: 3,
         }
     }
@@ -237,16 +237,6 @@ impl MpcConfig {
             10_000.0,
             "1..=10000",
         )?;
-        if !(self.time_limit_fraction.is_finite()
-            && self.time_limit_fraction > 0.0
-            && self.time_limit_fraction <= 1.0)
-        {
-            return Err(ControlError::OutOfRange {
-                field: "mpc.time_limit_fraction",
-                value: self.time_limit_fraction,
-                allowed: "0 < f <= 1",
-            });
-        }
         range(
             "mpc.max_consecutive_failures",
             self.max_consecutive_failures as f64,
@@ -392,16 +382,9 @@ mod tests {
             ..MpcConfig::default()
         };
         assert!(bad.validate().unwrap_err().to_string().contains("mpc.q[1]"));
-        let bad = MpcConfig {
-            time_limit_fraction: 0.0,
-            ..MpcConfig::default()
-        };
-        assert!(
-            bad.validate()
-                .unwrap_err()
-                .to_string()
-                .contains("time_limit_fraction")
-        );
+        // The wall-clock budget is gone: a file that still sets it is told so by name.
+        let e = toml::from_str::<MpcConfig>("time_limit_fraction = 0.5").unwrap_err();
+        assert!(e.to_string().contains("time_limit_fraction"), "{e}");
     }
 
     #[test]

@@ -12,6 +12,7 @@
 
 pub mod config;
 pub mod dense;
+mod fallback;
 pub mod mpc;
 pub mod nmpc;
 mod nmpc_qp;

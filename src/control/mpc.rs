@@ -11,13 +11,14 @@ use nalgebra::Vector3;
 use tracing::warn;
 
 use super::dense::{FastPath, IpmSettings, IpmStatus};
+pub(crate) use super::fallback::failure_of;
+use super::fallback::{FailureCounts, PlanKeeper};
 use super::predict::Prediction;
-use super::qp::{CondensedQp, Plan, QpParams, StepData, ws};
+use super::qp::{CondensedQp, Plan, Setup, StepData, ws};
 use super::sparse::SparseQp;
 use super::{
     ControlError, ControlOutput, Controller, Disturbance, InputFault, InputLimits, Linearisation,
     MAX_TRACKING_ERROR_M, MpcConfig, QpForm, QpSolver, ReferenceWindow, SolveFailure, SolveOutcome,
-    corridor_steps,
 };
 use crate::model::{Pose, VehicleParams, WheelSpeeds, wrap_angle};
 
@@ -103,7 +104,6 @@ impl Qp {
 pub struct LtvMpc {
     vehicle: VehicleParams,
     cfg: MpcConfig,
-    limits: InputLimits,
     dt_s: f64,
     form: QpForm,
     steps: Vec<usize>,
@@ -113,13 +113,9 @@ pub struct LtvMpc {
     solver: Option<DefaultSolver<f64>>,
     /// The dense fast path (condensed form, `qp_solver = dense`); Clarabel is the fallback.
     fast: Option<Box<FastPath>>,
-    plan: Plan,
+    /// The last plan and the failure path (`control/fallback.rs`).
+    keeper: PlanKeeper,
     work: Plan,
-    plan_valid: bool,
-    /// Cycles since `plan` was computed (index of the move the next fallback applies - 1).
-    plan_age: usize,
-    consecutive_failures: u32,
-    last_command: Option<WheelSpeeds>,
     stats: MpcStats,
     /// Predicted with from the next step on (zero unless an offset-free estimator sets it).
     disturbance: Disturbance,
@@ -135,14 +131,15 @@ impl std::fmt::Debug for LtvMpc {
     }
 }
 
-/// Clarabel settings for a control loop: quiet, bounded in iterations and time, and the
+/// Clarabel settings for a control loop: quiet, bounded in iterations only (no wall-clock
+/// limit: the outcome of a solve is a function of its data), and the
 /// "best exact" choices of docs/performance.md ("Exactness and robustness of the fast path") (no equilibration, no iterative refinement, tight
 /// absolute gap). Presolve and zero dropping stay off so in-place updates are accepted.
-pub fn solver_settings(max_iter: u32, time_limit_s: f64) -> DefaultSettings<f64> {
+pub fn solver_settings(max_iter: u32) -> DefaultSettings<f64> {
     DefaultSettings {
         verbose: false,
         max_iter,
-        time_limit: time_limit_s,
+        time_limit: f64::INFINITY,
         tol_gap_abs: TOL_GAP_ABS,
         tol_gap_rel: TOL_GAP_REL,
         equilibrate_enable: false,
@@ -161,26 +158,8 @@ impl LtvMpc {
         limits: InputLimits,
         period: Duration,
     ) -> Result<Self, ControlError> {
-        vehicle.validate()?;
-        cfg.validate()?;
-        limits.validate()?;
-        let dt_s = period.as_secs_f64();
-        if !(0.001..=60.0).contains(&dt_s) {
-            return Err(ControlError::Period { value_s: dt_s });
-        }
+        let Setup { dt_s, prm, steps } = Setup::new(&vehicle, cfg, limits, period)?;
         let (np, nc) = (cfg.np, cfg.nc);
-        let steps = corridor_steps(np, cfg.corridor_points);
-        let prm = QpParams {
-            np,
-            nc,
-            q: Vector3::from(cfg.q),
-            r: cfg.r,
-            rho: cfg.rho,
-            slack_linear: cfg.slack_linear_weight,
-            corridor_m: cfg.corridor_m,
-            slack_max_m: cfg.slack_max_m,
-            limits,
-        };
         let form = match cfg.qp_solver {
             QpSolver::Dense => QpForm::Condensed,
             QpSolver::Clarabel => cfg.qp_form.resolve(np),
@@ -204,11 +183,10 @@ impl LtvMpc {
                 (Qp::Condensed(c), fast)
             }
         };
-        let settings = solver_settings(cfg.max_iter, cfg.time_limit_fraction * dt_s);
+        let settings = solver_settings(cfg.max_iter);
         let mut s = Self {
             vehicle,
             cfg: cfg.clone(),
-            limits,
             dt_s,
             form,
             steps,
@@ -217,12 +195,8 @@ impl LtvMpc {
             settings,
             solver: None,
             fast,
-            plan: Plan::new(np, nc),
+            keeper: PlanKeeper::new(np, nc, cfg.max_consecutive_failures, limits, "ltv-mpc"),
             work: Plan::new(np, nc),
-            plan_valid: false,
-            plan_age: 0,
-            consecutive_failures: 0,
-            last_command: None,
             stats: MpcStats::default(),
             disturbance: Disturbance::default(),
         };
@@ -275,7 +249,7 @@ impl LtvMpc {
 
     /// The last successful plan, while it may still be used for a fallback.
     pub fn plan(&self) -> Option<&Plan> {
-        self.plan_valid.then_some(&self.plan)
+        self.keeper.valid.then_some(&self.keeper.plan)
     }
 
     fn build_solver(&self) -> Result<DefaultSolver<f64>, String> {
@@ -386,53 +360,15 @@ impl LtvMpc {
         solver_time: Duration,
     ) -> ControlOutput {
         self.stats.failures += 1;
-        self.consecutive_failures = self.consecutive_failures.saturating_add(1);
         if let Some(f) = self.fast.as_mut() {
             f.invalidate_warm();
         }
-        let base = if u_prev.is_finite() {
-            u_prev
-        } else {
-            self.last_command.unwrap_or(WheelSpeeds::ZERO)
-        };
-        let k = self.cfg.max_consecutive_failures;
-        let next = self.plan_age + 1;
-        let out = if self.plan_valid && self.consecutive_failures <= k && next < self.cfg.nc {
-            self.plan_age = next;
-            self.stats.fallbacks += 1;
-            let planned = self.plan.inputs[next];
-            ControlOutput {
-                command: WheelSpeeds::new(
-                    self.limits.clamp(planned.left_rad_s, base.left_rad_s),
-                    self.limits.clamp(planned.right_rad_s, base.right_rad_s),
-                ),
-                outcome: SolveOutcome::Fallback(failure),
-                iterations,
-                solver_time,
-                slack: self.plan.slack_m,
-                consecutive_failures: self.consecutive_failures,
-                predicted: self.plan.predicted[next..].to_vec(),
-            }
-        } else {
-            self.plan_valid = false;
-            self.stats.exhausted += 1;
-            ControlOutput {
-                command: self.limits.decelerate(base),
-                outcome: SolveOutcome::Exhausted(failure),
-                iterations,
-                solver_time,
-                slack: 0.0,
-                consecutive_failures: self.consecutive_failures,
-                predicted: Vec::new(),
-            }
-        };
-        warn!(
-            ?failure,
-            consecutive = self.consecutive_failures,
-            outcome = ?out.outcome,
-            "MPC cycle without a solution"
-        );
-        self.last_command = Some(out.command);
+        let mut counts = FailureCounts::default();
+        let out = self
+            .keeper
+            .failure_output(failure, u_prev, iterations, solver_time, &mut counts);
+        self.stats.fallbacks += counts.fallbacks;
+        self.stats.exhausted += counts.exhausted;
         out
     }
 }
@@ -446,43 +382,18 @@ impl LtvMpc {
         iterations: u32,
         solver_time: Duration,
     ) -> ControlOutput {
-        std::mem::swap(&mut self.plan, &mut self.work);
-        self.plan_valid = true;
-        self.plan_age = 0;
-        self.consecutive_failures = 0;
-        let u0 = self.plan.inputs[0];
-        // The solver meets the bounds to ~1e-9; clamping makes them exact.
-        let command = WheelSpeeds::new(
-            self.limits.clamp(u0.left_rad_s, u_prev.left_rad_s),
-            self.limits.clamp(u0.right_rad_s, u_prev.right_rad_s),
-        );
-        self.last_command = Some(command);
+        std::mem::swap(&mut self.keeper.plan, &mut self.work);
+        let command = self.keeper.accept(u_prev);
         ControlOutput {
             command,
             outcome,
             iterations,
             solver_time,
-            slack: self.plan.slack_m,
+            slack: self.keeper.plan.slack_m,
             consecutive_failures: 0,
-            predicted: self.plan.predicted.clone(),
+            predicted: self.keeper.plan.predicted.clone(),
         }
     }
-}
-
-fn failure_of(status: SolverStatus) -> Option<SolveFailure> {
-    Some(match status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => return None,
-        SolverStatus::Unsolved => SolveFailure::Unsolved,
-        SolverStatus::PrimalInfeasible => SolveFailure::PrimalInfeasible,
-        SolverStatus::DualInfeasible => SolveFailure::DualInfeasible,
-        SolverStatus::AlmostPrimalInfeasible => SolveFailure::AlmostPrimalInfeasible,
-        SolverStatus::AlmostDualInfeasible => SolveFailure::AlmostDualInfeasible,
-        SolverStatus::MaxIterations => SolveFailure::MaxIterations,
-        SolverStatus::MaxTime => SolveFailure::MaxTime,
-        SolverStatus::NumericalError => SolveFailure::NumericalError,
-        SolverStatus::InsufficientProgress => SolveFailure::InsufficientProgress,
-        SolverStatus::CallbackTerminated => SolveFailure::CallbackTerminated,
-    })
 }
 
 impl Controller for LtvMpc {
@@ -576,10 +487,7 @@ impl Controller for LtvMpc {
         if let Some(f) = self.fast.as_mut() {
             f.invalidate_warm();
         }
-        self.plan_valid = false;
-        self.plan_age = 0;
-        self.consecutive_failures = 0;
-        self.last_command = None;
+        self.keeper.reset();
     }
 
     fn set_disturbance(&mut self, disturbance: Disturbance) {

@@ -128,7 +128,6 @@ fn cfg(np: usize, nc: usize, warm: WarmStart) -> MpcConfig {
         nc,
         qp_solver: QpSolver::Dense,
         dense_warm_start: warm,
-        time_limit_fraction: 1.0,
         ..MpcConfig::default()
     }
 }
@@ -227,10 +226,10 @@ fn warm_start_modes_agree() {
 #[test]
 fn every_scenario_cross_checks_against_clarabel() {
     use crate::correction::Calibration;
+    use crate::node::runner::run_closed_loop;
     use crate::scenario::Scenario;
-    use crate::sim::runner::run_closed_loop;
     use crate::supervisor::ControllerChoice;
-    let clock = crate::io::clock::MonotonicClock::default();
+    let clock = crate::runtime::wall_clock::MonotonicClock::default();
     let mut worst = Check::default();
     for name in ["case1", "two-turn", "case2", "dead-zone"] {
         let mut sc = Scenario::builtin(name).unwrap();

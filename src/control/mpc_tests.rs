@@ -23,7 +23,6 @@ fn cfg(np: usize, nc: usize, form: QpForm) -> MpcConfig {
         // these tests exercise the Clarabel path (the dense one: mpc_dense_tests.rs)
         qp_solver: QpSolver::Clarabel,
         // debug builds under a parallel test run are ~20x slower than release
-        time_limit_fraction: 1.0,
         ..MpcConfig::default()
     }
 }
@@ -375,7 +374,7 @@ fn solver_failure_statuses_take_the_failure_path() {
     let plan = m.plan().unwrap().clone();
     // one interior-point iteration cannot converge
     if let Some(solver) = m.solver.as_mut() {
-        let st = solver_settings(1, 1.0);
+        let st = solver_settings(1);
         solver.update_settings(st).unwrap();
     }
     let out = m.step(&s, plan.inputs[0], &r.window(11, 10).unwrap());
@@ -387,7 +386,7 @@ fn solver_failure_statuses_take_the_failure_path() {
     assert_eq!(out.command, plan.inputs[1]);
     // u_prev outside the rate-reachable range: infeasible QP
     if let Some(solver) = m.solver.as_mut() {
-        solver.update_settings(solver_settings(50, 1.0)).unwrap();
+        solver.update_settings(solver_settings(50)).unwrap();
     }
     let out = m.step(&s, WheelSpeeds::new(9.0, 9.0), &r.window(12, 10).unwrap());
     assert_eq!(

@@ -13,18 +13,17 @@
 
 use std::time::Duration;
 
-use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use tracing::warn;
 
 use super::mpc::solver_settings;
 use super::nmpc_qp::{MultipleShootingQp, ShootingQp, SingleShootingQp};
 use super::nmpc_support::{FailureCounts, PlanKeeper, QpSolver};
-use super::qp::{Plan, QpParams};
+use super::qp::{Plan, Setup};
 use super::sqp::{Problem, SqpCore, SqpSettings};
 use super::{
     ControlError, ControlOutput, Controller, InputLimits, MpcConfig, ReferenceWindow, SolveFailure,
-    SolveOutcome, corridor_steps,
+    SolveOutcome,
 };
 use crate::model::{Pose, VehicleParams, WheelSpeeds};
 
@@ -166,33 +165,14 @@ impl SqpController {
         period: Duration,
         rti: bool,
     ) -> Result<Self, ControlError> {
-        vehicle.validate()?;
-        mpc.validate()?;
         cfg.validate()?;
-        limits.validate()?;
-        let dt_s = period.as_secs_f64();
-        if !(0.001..=60.0).contains(&dt_s) {
-            return Err(ControlError::Period { value_s: dt_s });
-        }
+        let Setup { dt_s, prm, steps } = Setup::new(&vehicle, mpc, limits, period)?;
         let (np, nc) = (mpc.np, mpc.nc);
-        let steps = corridor_steps(np, mpc.corridor_points);
-        let prm = QpParams {
-            np,
-            nc,
-            q: Vector3::from(mpc.q),
-            r: mpc.r,
-            rho: mpc.rho,
-            corridor_m: mpc.corridor_m,
-            slack_max_m: mpc.slack_max_m,
-            slack_linear: mpc.slack_linear_weight,
-            limits,
-        };
         let shooting = cfg.shooting.resolve(np);
         let qp = match shooting {
             Shooting::Multiple => ShootingQp::Multiple(MultipleShootingQp::new(prm, &steps)),
             _ => ShootingQp::Single(SingleShootingQp::new(prm, &steps)),
         };
-        let budget_s = mpc.time_limit_fraction * dt_s;
         let settings = SqpSettings {
             max_iterations: if rti { 1 } else { cfg.max_sqp_iterations },
             step_tol: cfg.step_tol,
@@ -200,9 +180,8 @@ impl SqpController {
             backtrack: cfg.backtrack,
             max_backtracks: cfg.max_backtracks,
             line_search: !rti,
-            time_budget_s: budget_s,
         };
-        let solver = QpSolver::new(solver_settings(mpc.max_iter, budget_s));
+        let solver = QpSolver::new(solver_settings(mpc.max_iter));
         let prob = Problem::new(np, nc, dt_s, &steps);
         let mut core = SqpCore::new(vehicle, prm, settings, prob, qp, solver);
         // Set the solver up on a synthetic problem (standing, heading 0.3 rad) so that the
@@ -230,7 +209,13 @@ impl SqpController {
             cfg: cfg.clone(),
             shooting,
             core,
-            keeper: PlanKeeper::new(np, nc, mpc.max_consecutive_failures, limits),
+            keeper: PlanKeeper::new(
+                np,
+                nc,
+                mpc.max_consecutive_failures,
+                limits,
+                if rti { "nmpc-rti" } else { "nmpc" },
+            ),
             counts: FailureCounts::default(),
             stats: NmpcStats::default(),
             last: None,

@@ -5,7 +5,7 @@
 use super::tests::{Nlp, limits, mpc_cfg, nmpc, offset, rti, vehicle};
 use super::*;
 use crate::control::refgen::EulerReference;
-use crate::control::{InputFault, LtvMpc};
+use crate::control::{InputFault, LtvMpc, corridor_steps};
 use crate::model::wrap_angle;
 use proptest::prelude::*;
 

@@ -1,18 +1,15 @@
 //! Plumbing shared by the NMPC controllers: a persistent Clarabel solver updated in place
-//! (rebuilt when an update is refused or the solver panicked) and the failure path
-//! (shifted previous plan, then rate-limited deceleration) with the same semantics as
-//! `LtvMpc` (see the contract in `control/mod.rs`).
+//! (rebuilt when an update is refused or the solver panicked). Their failure path is the one
+//! of every controller (`control/fallback.rs`).
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
-use std::time::Duration;
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 use tracing::warn;
 
-use super::qp::Plan;
-use super::{ControlOutput, InputLimits, SolveFailure, SolveOutcome};
-use crate::model::WheelSpeeds;
+use super::SolveFailure;
+pub(crate) use super::fallback::{FailureCounts, PlanKeeper, failure_of};
 
 /// The data of one QP in Clarabel's form (P upper triangle, `Ax + s = b`, s in the cones).
 pub(crate) trait QpData {
@@ -150,136 +147,5 @@ impl QpSolver {
         if let Some(s) = self.solver.as_mut() {
             let _ = s.update_settings(self.settings.clone());
         }
-    }
-}
-
-pub(crate) fn failure_of(status: SolverStatus) -> Option<SolveFailure> {
-    Some(match status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => return None,
-        SolverStatus::Unsolved => SolveFailure::Unsolved,
-        SolverStatus::PrimalInfeasible => SolveFailure::PrimalInfeasible,
-        SolverStatus::DualInfeasible => SolveFailure::DualInfeasible,
-        SolverStatus::AlmostPrimalInfeasible => SolveFailure::AlmostPrimalInfeasible,
-        SolverStatus::AlmostDualInfeasible => SolveFailure::AlmostDualInfeasible,
-        SolverStatus::MaxIterations => SolveFailure::MaxIterations,
-        SolverStatus::MaxTime => SolveFailure::MaxTime,
-        SolverStatus::NumericalError => SolveFailure::NumericalError,
-        SolverStatus::InsufficientProgress => SolveFailure::InsufficientProgress,
-        SolverStatus::CallbackTerminated => SolveFailure::CallbackTerminated,
-    })
-}
-
-/// The last successful plan and the failure counter.
-#[derive(Debug, Clone)]
-pub(crate) struct PlanKeeper {
-    pub plan: Plan,
-    pub valid: bool,
-    /// Cycles since `plan` was computed.
-    pub age: usize,
-    pub consecutive_failures: u32,
-    last_command: Option<WheelSpeeds>,
-    max_failures: u32,
-    nc: usize,
-    limits: InputLimits,
-}
-
-/// Counters of the failure path.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub(crate) struct FailureCounts {
-    pub fallbacks: u64,
-    pub exhausted: u64,
-}
-
-impl PlanKeeper {
-    pub fn new(np: usize, nc: usize, max_failures: u32, limits: InputLimits) -> Self {
-        Self {
-            plan: Plan::new(np, nc),
-            valid: false,
-            age: 0,
-            consecutive_failures: 0,
-            last_command: None,
-            max_failures,
-            nc,
-            limits,
-        }
-    }
-
-    /// Records a solved cycle; returns the command, clamped exactly into the limits (the
-    /// solver meets them to ~1e-9).
-    pub fn accept(&mut self, u_prev: WheelSpeeds) -> WheelSpeeds {
-        self.valid = true;
-        self.age = 0;
-        self.consecutive_failures = 0;
-        let u0 = self.plan.inputs[0];
-        let command = WheelSpeeds::new(
-            self.limits.clamp(u0.left_rad_s, u_prev.left_rad_s),
-            self.limits.clamp(u0.right_rad_s, u_prev.right_rad_s),
-        );
-        self.last_command = Some(command);
-        command
-    }
-
-    pub fn reset(&mut self) {
-        self.valid = false;
-        self.age = 0;
-        self.consecutive_failures = 0;
-        self.last_command = None;
-    }
-
-    /// The failure path: the shifted previous plan while K failures are not exceeded and
-    /// the plan has moves left, else a deceleration toward 0 by at most `du_max` a step.
-    pub fn failure_output(
-        &mut self,
-        failure: SolveFailure,
-        u_prev: WheelSpeeds,
-        iterations: u32,
-        solver_time: Duration,
-        counts: &mut FailureCounts,
-    ) -> ControlOutput {
-        self.consecutive_failures = self.consecutive_failures.saturating_add(1);
-        let base = if u_prev.is_finite() {
-            u_prev
-        } else {
-            self.last_command.unwrap_or(WheelSpeeds::ZERO)
-        };
-        let next = self.age + 1;
-        let out = if self.valid && self.consecutive_failures <= self.max_failures && next < self.nc
-        {
-            self.age = next;
-            counts.fallbacks += 1;
-            let planned = self.plan.inputs[next];
-            ControlOutput {
-                command: WheelSpeeds::new(
-                    self.limits.clamp(planned.left_rad_s, base.left_rad_s),
-                    self.limits.clamp(planned.right_rad_s, base.right_rad_s),
-                ),
-                outcome: SolveOutcome::Fallback(failure),
-                iterations,
-                solver_time,
-                slack: self.plan.slack_m,
-                consecutive_failures: self.consecutive_failures,
-                predicted: self.plan.predicted[next..].to_vec(),
-            }
-        } else {
-            self.valid = false;
-            counts.exhausted += 1;
-            ControlOutput {
-                command: self.limits.decelerate(base),
-                outcome: SolveOutcome::Exhausted(failure),
-                iterations,
-                solver_time,
-                slack: 0.0,
-                consecutive_failures: self.consecutive_failures,
-                predicted: Vec::new(),
-            }
-        };
-        warn!(
-            ?failure,
-            consecutive = self.consecutive_failures,
-            outcome = ?out.outcome,
-            "NMPC cycle without a solution"
-        );
-        self.last_command = Some(out.command);
-        out
     }
 }

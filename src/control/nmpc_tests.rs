@@ -3,8 +3,8 @@
 //! accuracy in a tight turn; plus the helpers the closed-loop tests share.
 
 use super::*;
-use crate::control::LtvMpc;
 use crate::control::refgen::EulerReference;
+use crate::control::{LtvMpc, corridor_steps};
 use crate::model::wrap_angle;
 
 pub(super) fn vehicle() -> VehicleParams {
@@ -20,7 +20,6 @@ pub(super) fn mpc_cfg(np: usize, nc: usize) -> MpcConfig {
         np,
         nc,
         // debug builds under a parallel test run are much slower than release
-        time_limit_fraction: 1.0,
         ..MpcConfig::default()
     }
 }

@@ -86,6 +86,48 @@ pub(crate) struct QpParams {
     pub limits: InputLimits,
 }
 
+/// What every controller built on an MPC tuning checks and shares: the period in seconds,
+/// the QP parameters and the corridor steps.
+pub(crate) struct Setup {
+    pub dt_s: f64,
+    pub prm: QpParams,
+    pub steps: Vec<usize>,
+}
+
+impl Setup {
+    /// Validates the vehicle, the tuning, the limits and the period (the checks the LTV-MPC
+    /// and the NMPC constructors share) and derives the QP parameters.
+    pub fn new(
+        vehicle: &crate::model::VehicleParams,
+        mpc: &super::MpcConfig,
+        limits: InputLimits,
+        period: std::time::Duration,
+    ) -> Result<Self, super::ControlError> {
+        vehicle.validate()?;
+        mpc.validate()?;
+        limits.validate()?;
+        let dt_s = period.as_secs_f64();
+        if !(0.001..=60.0).contains(&dt_s) {
+            return Err(super::ControlError::Period { value_s: dt_s });
+        }
+        Ok(Self {
+            dt_s,
+            prm: QpParams {
+                np: mpc.np,
+                nc: mpc.nc,
+                q: Vector3::from(mpc.q),
+                r: mpc.r,
+                rho: mpc.rho,
+                slack_linear: mpc.slack_linear_weight,
+                corridor_m: mpc.corridor_m,
+                slack_max_m: mpc.slack_max_m,
+                limits,
+            },
+            steps: super::corridor_steps(mpc.np, mpc.corridor_points),
+        })
+    }
+}
+
 /// Per-cycle inputs of the assembly.
 pub(crate) struct StepData<'a> {
     pub window: &'a ReferenceWindow<'a>,

@@ -290,8 +290,6 @@ pub(crate) struct SqpSettings {
     pub backtrack: f64,
     pub max_backtracks: u32,
     pub line_search: bool,
-    /// Clarabel time summed over the cycle after which no further QP is started.
-    pub time_budget_s: f64,
 }
 
 /// Why the SQP of a cycle stopped.
@@ -305,8 +303,6 @@ pub enum SqpStop {
     MaxIterations,
     /// No step length passed the Armijo test; the last accepted iterate is used.
     LineSearchStalled,
-    /// The cycle's Clarabel time budget was used up.
-    TimeBudget,
     /// A QP after the first failed; the last accepted iterate is used.
     LaterQpFailed(SolveFailure),
 }
@@ -539,10 +535,6 @@ impl SqpCore {
                     }
                 }
                 prev_full_step = full.then_some(rep.step_norm);
-            }
-            if time_s >= s.time_budget_s && iter + 1 < s.max_iterations {
-                rep.stop = SqpStop::TimeBudget;
-                break;
             }
         }
         rep.solver_time = secs(time_s);

@@ -4,13 +4,13 @@
 //! scale, so `canplayer` replays the bus with its original wall timing. Flushed on the same 1 s
 //! wall timer as the MCAP sink.
 
-use super::{RecordError, RecordSummary, Recorder};
-use crate::io::candump::{LogFrame, LogLine};
-use crate::io::clock::Clock;
-use crate::io::frame::RawFrame;
-use crate::io::link::{LinkEvent, TxOutcome};
-use crate::runtime::core::Tick;
+use super::{Observer, RecordError, RecordSummary, Recorder};
+use crate::node::clock::Clock;
+use crate::node::core::Tick;
 use crate::supervisor::Supervisor;
+use crate::wire::bus::{LinkEvent, TxOutcome};
+use crate::wire::candump::{LogFrame, LogLine};
+use crate::wire::frame::RawFrame;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
@@ -89,7 +89,7 @@ impl CandumpRecorder {
     }
 }
 
-impl Recorder for CandumpRecorder {
+impl Observer for CandumpRecorder {
     fn rx(&mut self, f: &RawFrame, at: Duration) {
         self.summary.frames_rx += 1;
         self.line(f, at);
@@ -135,7 +135,9 @@ impl Recorder for CandumpRecorder {
             }
         }
     }
+}
 
+impl Recorder for CandumpRecorder {
     fn finish(&mut self) -> Result<RecordSummary, RecordError> {
         if let Some(mut out) = self.out.take() {
             out.flush().map_err(|source| RecordError::Io {

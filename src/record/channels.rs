@@ -3,10 +3,11 @@
 //! `foxglove.PosesInFrame`, `foxglove.SceneUpdate`, `foxglove.Log`) are used where one fits, with
 //! their field layout, so Foxglove Studio shows poses, the route and events without set-up.
 
-use crate::io::candump::{FrameKind, LogFrame};
-use crate::io::frame::RawFrame;
-use crate::io::link::TxOutcome;
 use crate::model::Pose;
+use crate::node::observe::Level;
+use crate::wire::bus::TxOutcome;
+use crate::wire::candump::{FrameKind, LogFrame};
+use crate::wire::frame::RawFrame;
 use serde::Serialize;
 use std::time::Duration;
 
@@ -260,14 +261,6 @@ pub fn dropped_frame(f: &RawFrame, outcome: TxOutcome) -> CanFrameMsg {
         outcome: Some(outcome.as_str()),
         ..CanFrameMsg::from(f)
     }
-}
-
-/// Log levels of `foxglove.Log`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Level {
-    Info = 2,
-    Warning = 3,
-    Error = 4,
 }
 
 #[derive(Debug, Clone, Serialize)]

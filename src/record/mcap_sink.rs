@@ -7,18 +7,18 @@
 //! Message times: `log_time` = `publish_time` = the runtime clock (ns since the run's start, the
 //! time the core was given). The wall-clock start is in the metadata (`started_unix_ns`).
 
-use super::channels::{self, CanFrameMsg, ChannelSpec, Level, LogMsg};
+use super::channels::{self, CanFrameMsg, ChannelSpec, LogMsg};
 use super::tick_msgs::{decoded_message, fault_names, frame_message, tick_messages};
-use super::{RecordError, RecordSummary, Recorder};
-use crate::io::candump::LogFrame;
-use crate::io::clock::Clock;
-use crate::io::dbc::Codec;
-use crate::io::frame::{FaultBits, RawFrame};
-use crate::io::link::{LinkEvent, TxOutcome};
+use super::{Level, Observer, RecordError, RecordSummary, Recorder};
 use crate::model::Pose;
-use crate::runtime::core::Tick;
+use crate::node::clock::Clock;
+use crate::node::core::Tick;
 use crate::safety::Mode;
 use crate::supervisor::Supervisor;
+use crate::wire::bus::{LinkEvent, TxOutcome};
+use crate::wire::candump::LogFrame;
+use crate::wire::dbc::Codec;
+use crate::wire::frame::{FaultBits, RawFrame};
 use mcap::records::{MessageHeader, Metadata};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -177,7 +177,7 @@ fn mcap_err(path: &Path, e: impl std::fmt::Display) -> RecordError {
 }
 
 impl McapRecorder {
-    /// Creates the first part. `recipe_json` is the run's [`super::recipe::RunRecipe`] (empty
+    /// Creates the first part. `recipe_json` is the run's [`crate::node::recipe::RunRecipe`] (empty
     /// for a node that has none); `wall` drives the wall-time flush; `obstacles` (x, y, radius)
     /// go into the route scene.
     pub fn create(
@@ -398,7 +398,7 @@ fn finish_open(mut o: Open, summary: &mut RecordSummary) -> Result<(), RecordErr
     Ok(())
 }
 
-impl Recorder for McapRecorder {
+impl Observer for McapRecorder {
     fn rx(&mut self, f: &RawFrame, at: Duration) {
         self.summary.frames_rx += 1;
         self.write(channels::CAN_RX, at, &frame_message(f));
@@ -490,7 +490,9 @@ impl Recorder for McapRecorder {
             self.flush(at);
         }
     }
+}
 
+impl Recorder for McapRecorder {
     fn finish(&mut self) -> Result<RecordSummary, RecordError> {
         if !self.finished {
             self.finished = true;

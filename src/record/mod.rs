@@ -1,22 +1,22 @@
-//! Recording: an observer at the edge of the runtime loops. The loops (`benthic run`,
-//! `vehicle-sim`, the in-process loop of `benthic sim --record`) hand every frame received and
-//! sent, every control tick (with what the supervisor produced) and their housekeeping calls to a
-//! [`Recorder`]; [`NoRecorder`] when not recording. The sinks are MCAP files (`mcap_sink`,
+//! Recording: an observer at the edge of the loops. The loops (`benthic run`, `vehicle-sim`, the
+//! in-process loop of `benthic sim --record`) hand every frame received and sent, every control
+//! tick (with what the supervisor produced) and their housekeeping calls to an [`Observer`]
+//! (`node::observe`); a [`Recorder`] is an observer that writes files; [`NoRecorder`] when not
+//! recording. The sinks are MCAP files (`mcap_sink`,
 //! chunked, zstd, flushed on a timer, rotated, finished cleanly) and `candump -l` logs
 //! (`candump_sink`). The recording's contract (channels, schemas, replay) is docs/recording.md.
 
 pub mod candump_sink;
 pub mod channels;
 pub mod mcap_sink;
-pub mod recipe;
 mod tick_msgs;
 
-use crate::io::frame::RawFrame;
-use crate::io::link::{LinkEvent, TxOutcome};
 use crate::model::Pose;
-use crate::runtime::core::Tick;
+use crate::node::core::Tick;
+pub use crate::node::observe::{Level, NoObserver, Observer, record_send};
 use crate::supervisor::Supervisor;
-pub use channels::Level;
+use crate::wire::bus::{LinkEvent, TxOutcome};
+use crate::wire::frame::RawFrame;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -88,48 +88,24 @@ pub struct RecordSummary {
     pub errors: u64,
 }
 
-/// The recording hook of the runtime loops. Times are the runtime clock's (the log's own time).
+/// A recorder: an [`Observer`] of the loops that writes files, finished at the end of a run.
 /// A recorder never fails the loop: a write error is logged, counted and ends the recording.
-pub trait Recorder {
-    /// A frame handed to the node's core, at the time it was given.
-    fn rx(&mut self, frame: &RawFrame, at: Duration);
-    /// A frame the node sent (handed to the kernel or queued for it).
-    fn tx(&mut self, frame: &RawFrame, at: Duration);
-    /// A frame the node tried to send that did not reach the bus, and why.
-    fn tx_dropped(&mut self, _frame: &RawFrame, _at: Duration, _outcome: TxOutcome) {}
-    /// What the link reported besides contract frames: up, down, an error frame, a frame
-    /// outside the contract ([`LinkEvent::Frame`] goes to [`Recorder::rx`]).
-    fn link(&mut self, _at: Duration, _event: &LinkEvent) {}
-    /// One control tick at `now`, after `RuntimeCore::tick`.
-    fn tick(&mut self, now: Duration, tick: &Tick, sup: &Supervisor);
-    /// The truth model's pose (simulations only).
-    fn truth(&mut self, _at: Duration, _pose: &Pose) {}
-    /// An event for the log channel.
-    fn event(&mut self, _at: Duration, _level: Level, _message: &str) {}
-    /// Housekeeping (the flush timer); loops call it regularly.
-    fn poll(&mut self, _at: Duration) {}
+pub trait Recorder: Observer {
     /// Flushes and closes the files (idempotent).
     fn finish(&mut self) -> Result<RecordSummary, RecordError>;
-}
-
-/// Records a frame handed to the link with what became of it: [`Recorder::tx`] when it reached
-/// the bus (or its queue), [`Recorder::tx_dropped`] when it did not.
-pub fn record_send(rec: &mut dyn Recorder, frame: &RawFrame, at: Duration, outcome: TxOutcome) {
-    if outcome.reaches_bus() {
-        rec.tx(frame, at);
-    } else {
-        rec.tx_dropped(frame, at, outcome);
-    }
 }
 
 /// Not recording.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct NoRecorder;
 
-impl Recorder for NoRecorder {
+impl Observer for NoRecorder {
     fn rx(&mut self, _: &RawFrame, _: Duration) {}
     fn tx(&mut self, _: &RawFrame, _: Duration) {}
     fn tick(&mut self, _: Duration, _: &Tick, _: &Supervisor) {}
+}
+
+impl Recorder for NoRecorder {
     fn finish(&mut self) -> Result<RecordSummary, RecordError> {
         Ok(RecordSummary::default())
     }
@@ -139,7 +115,7 @@ impl Recorder for NoRecorder {
 #[derive(Default)]
 pub struct Tee(pub Vec<Box<dyn Recorder>>);
 
-impl Recorder for Tee {
+impl Observer for Tee {
     fn rx(&mut self, f: &RawFrame, at: Duration) {
         self.0.iter_mut().for_each(|r| r.rx(f, at));
     }
@@ -164,6 +140,9 @@ impl Recorder for Tee {
     fn poll(&mut self, at: Duration) {
         self.0.iter_mut().for_each(|r| r.poll(at));
     }
+}
+
+impl Recorder for Tee {
     /// Finishes every recorder; the summaries are merged, the first error is returned.
     fn finish(&mut self) -> Result<RecordSummary, RecordError> {
         let mut total = RecordSummary::default();

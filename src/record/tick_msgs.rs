@@ -6,10 +6,10 @@ use super::channels::{
     self, CanFrameMsg, ChannelSpec, FRAME_ID, FoxPose, PoseInFrame, PosesInFrame,
 };
 use crate::control::SolveOutcome;
-use crate::io::dbc::Codec;
-use crate::io::frame::{Decoded, FaultBits, RawFrame};
-use crate::runtime::core::Tick;
+use crate::node::core::Tick;
 use crate::supervisor::Supervisor;
+use crate::wire::dbc::Codec;
+use crate::wire::frame::{Decoded, FaultBits, RawFrame};
 use serde::Serialize;
 use serde_json::json;
 use std::time::Duration;

@@ -7,7 +7,7 @@
 //! supervisor) and are not fed; clock time = (stamp − first fed stamp) × time scale.
 
 use super::{Event, Format, Log, ReplayError, TickOutputs};
-use crate::io::candump::{LogLine, parse_line};
+use crate::wire::candump::{LogLine, parse_line};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -41,7 +41,7 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
         losses: Vec::new(),
     };
     let mut skipped = 0u64;
-    let mut lines: Vec<(Duration, crate::io::frame::RawFrame)> = Vec::new();
+    let mut lines: Vec<(Duration, crate::wire::frame::RawFrame)> = Vec::new();
     for path in paths {
         let text =
             String::from_utf8(super::read_bytes(path)?).map_err(|_| ReplayError::Content {

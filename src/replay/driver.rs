@@ -4,22 +4,19 @@
 //! With `--check` every output is compared with the one the recorded run sent at that tick:
 //!
 //! - MCAP logs: the setpoint frame must be **bit-identical** (id, DLC, all bytes, so values,
-//!   enable, counter and CRC); the status frame too, except its `SolveTime` signal (bytes 4–5),
-//!   which is Clarabel's wall-clock solve time and differs between any two runs.
+//!   enable, counter and CRC); the status frame too, except its `SolveTime` signal (where the
+//!   codec says it is), which is Clarabel's wall-clock solve time and differs between runs.
 //! - candump logs: the decoded setpoints must agree within `tolerance_rad_s` on both tracks with
 //!   the same enable bit (0 = identical frames); ticks are inferred from the setpoint lines.
 
 use super::{Event, Format, Log, Loss, ReplayError};
-use crate::io::clock::Clock;
-use crate::io::frame::{Decoded, RawFrame};
-use crate::record::recipe::RunRecipe;
-use crate::runtime::core::RuntimeCore;
+use crate::node::clock::Clock;
+use crate::node::core::RuntimeCore;
+use crate::node::recipe::RunRecipe;
 use crate::safety::Mode;
+use crate::wire::frame::{Decoded, RawFrame};
 use serde::Serialize;
 use std::path::PathBuf;
-
-/// Bytes of the `SupervisorStatus.SolveTime` signal (bits 32..48).
-const SOLVE_TIME_BYTES: std::ops::Range<usize> = 4..6;
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CheckOptions {
@@ -109,14 +106,6 @@ fn setpoint_values(core: &RuntimeCore, f: &RawFrame) -> Option<(f64, f64, bool)>
     }
 }
 
-fn masked(f: &RawFrame) -> RawFrame {
-    let mut m = *f;
-    for i in SOLVE_TIME_BYTES {
-        m.data[i] = 0;
-    }
-    m
-}
-
 struct Checker {
     r: CheckResult,
     sq: f64,
@@ -195,7 +184,8 @@ impl Checker {
 
     fn status(&mut self, core: &RuntimeCore, tick: usize, t: f64, rec: &RawFrame, rep: &RawFrame) {
         self.r.statuses_compared += 1;
-        if masked(rec) == masked(rep) {
+        let c = core.codec();
+        if c.without_solve_time(rec) == c.without_solve_time(rep) {
             self.r.statuses_identical += 1;
         } else {
             self.differ(core, (tick, t, "SupervisorStatus", rec, rep));

@@ -6,10 +6,10 @@
 
 use super::{Event, Format, Log, Loss, ReplayError, TickOutputs};
 use crate::fsio::Replace;
-use crate::io::frame::RawFrame;
+use crate::node::recipe::RunRecipe;
 use crate::record::channels;
 use crate::record::mcap_sink::RECIPE_METADATA;
-use crate::record::recipe::RunRecipe;
+use crate::wire::frame::RawFrame;
 use mcap::records::{self, Record, op};
 use serde::Deserialize;
 use std::borrow::Cow;

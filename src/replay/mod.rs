@@ -8,10 +8,9 @@ pub mod candump_log;
 pub mod driver;
 pub mod mcap_bounds;
 pub mod mcap_log;
-pub mod onto;
 
-use crate::io::frame::RawFrame;
-use crate::record::recipe::RunRecipe;
+use crate::node::recipe::RunRecipe;
+use crate::wire::frame::RawFrame;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -33,12 +32,12 @@ pub enum ReplayError {
     Candump {
         path: PathBuf,
         #[source]
-        source: crate::io::candump::CandumpError,
+        source: crate::wire::candump::CandumpError,
     },
     #[error("{path}: {message}")]
     Content { path: PathBuf, message: String },
     #[error(transparent)]
-    Recipe(#[from] crate::record::recipe::RecipeError),
+    Recipe(#[from] crate::node::recipe::RecipeError),
     #[error("{0}")]
     Usage(String),
     #[error(transparent)]
@@ -130,7 +129,7 @@ pub fn detect(path: &Path, head: &[u8]) -> Result<Format, ReplayError> {
     }
     let text = String::from_utf8_lossy(&head[..head.len().min(4096)]);
     let first = text.lines().find(|l| !l.trim().is_empty()).unwrap_or("");
-    if crate::io::candump::parse_line(first, 1).is_ok_and(|l| l.is_some()) {
+    if crate::wire::candump::parse_line(first, 1).is_ok_and(|l| l.is_some()) {
         return Ok(Format::Candump);
     }
     Err(ReplayError::UnknownFormat {

@@ -2,37 +2,37 @@
 //! and `benthic vehicle-sim` (the truth model as a CAN node), both on tokio's current-thread
 //! runtime with an injected, optionally time-scaled clock.
 //!
-//! Layout: `core` (frames ↔ the pure supervisor, synchronous), `supervise` (its async loop),
-//! `vehicle` + `simulate` (the vehicle node and its loop), `mission` (the scenario prepared
-//! identically for both processes), `clock`, `stats`. The blocking entry points here are what
-//! `main.rs` calls.
+//! Layout: `supervise` (the async loop around `node::core::RuntimeCore`), `simulate` (the
+//! async loop around `node::vehicle::VehicleSim`), `socket` + `link` (SocketCAN and the
+//! self-healing link), `wall_clock`, `service` (systemd), `freshness` (the command state
+//! file's writer thread), `replay_onto` (a log played onto an interface), `stats`. Only tokio,
+//! sockets, threads and the wall clock live here; the blocking entry points are what `main.rs`
+//! calls.
 
-pub mod clock;
-pub mod core;
-pub mod faults;
 pub mod freshness;
 pub mod histogram;
-pub mod inproc;
-pub mod mission;
+pub mod link;
+pub mod replay_onto;
 pub mod service;
 pub mod simulate;
+pub mod socket;
 pub mod stats;
 pub mod supervise;
-pub mod vehicle;
+pub mod wall_clock;
 
 use crate::correction::Calibration;
-use crate::io::dbc::{Codec, DbcError};
-use crate::io::link::Link;
-use crate::io::socket::SocketCanOpener;
+use crate::node::mission::{Mission, MissionError, check_time_scale};
+use crate::node::vehicle::{VehicleConfig, VehicleSim};
+use crate::runtime::link::Link;
+use crate::runtime::socket::SocketCanOpener;
 use crate::safety::SafetyConfig;
 use crate::sim::SimError;
 use crate::supervisor::ControllerChoice;
-use clock::ScaledClock;
-use mission::{Mission, MissionError, check_time_scale};
+use crate::wire::dbc::{Codec, DbcError};
 use simulate::{SimulateConfig, VehicleSummary};
 use supervise::{RunConfig, RunSummary};
 use thiserror::Error;
-use vehicle::{VehicleConfig, VehicleSim};
+use wall_clock::ScaledClock;
 
 #[derive(Debug, Error)]
 pub enum RuntimeError {
@@ -44,8 +44,8 @@ pub enum RuntimeError {
     Sim(#[from] SimError),
     #[error("cannot start the async runtime: {0}")]
     Tokio(#[source] std::io::Error),
-    #[error("interface name {iface:?} is not valid; expected e.g. can0 or vcan0")]
-    Iface { iface: String },
+    #[error(transparent)]
+    Iface(#[from] crate::wire::bus::InvalidIface),
 }
 
 /// Everything `benthic run` needs.
@@ -60,7 +60,7 @@ pub struct RunOptions {
     pub time_scale: f64,
     pub run: RunConfig,
     /// Fault injection (`--fault solver-fail@…`; test tooling).
-    pub faults: Vec<faults::FaultSpec>,
+    pub faults: Vec<crate::node::inject::FaultSpec>,
     /// The command verifier and its state file; `None`: only EStop is honoured.
     pub command_auth: Option<freshness::OpenedAuth>,
 }
@@ -79,22 +79,7 @@ pub struct VehicleOptions {
     pub simulate: SimulateConfig,
 }
 
-/// Checks a CAN interface name (what the kernel accepts, no path tricks).
-pub fn check_iface(iface: &str) -> Result<(), RuntimeError> {
-    let ok = !iface.is_empty()
-        && iface.len() < 16
-        && iface
-            .chars()
-            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
-        && !iface.starts_with('.');
-    if ok {
-        Ok(())
-    } else {
-        Err(RuntimeError::Iface {
-            iface: iface.to_string(),
-        })
-    }
-}
+pub use crate::wire::bus::check_iface;
 
 /// The ids of the DBC contract: the only ones the kernel hands the runtime's sockets.
 pub fn contract_ids(codec: &Codec) -> Vec<u16> {
@@ -161,7 +146,10 @@ pub fn run_supervisor_with(
             &opts.safety,
             opts.time_scale,
         )?
-        .with_failing_controller(faults::fail_windows(&opts.faults, opts.mission.period()));
+        .with_failing_controller(crate::node::inject::fail_windows(
+            &opts.faults,
+            opts.mission.period(),
+        ));
     let sup = match opts.command_auth {
         Some(auth) => {
             svc = svc.with_freshness(auth.keeper);
@@ -176,7 +164,8 @@ pub fn run_supervisor_with(
         }
     };
     let ids = contract_ids(&codec);
-    let mut core = core::RuntimeCore::new(codec, sup);
+    let mut core = crate::node::core::RuntimeCore::new(codec, sup)
+        .with_compute_clock(Box::new(wall_clock::MonotonicClock::default()));
     let rt = runtime()?;
     Ok(rt.block_on(async {
         let clock = ScaledClock::new(opts.time_scale);
@@ -226,7 +215,7 @@ pub fn run_vehicle_recorded(
                 iface: opts.iface.clone(),
                 ids,
             },
-            crate::io::link::LinkConfig::default().scaled(opts.time_scale),
+            crate::runtime::link::LinkConfig::default().scaled(opts.time_scale),
         );
         simulate::simulate_recorded(
             &mut sim,

@@ -11,12 +11,12 @@ use crate::config::reload::{
     ConfigReloader, Reload, ReloadOutcome, ReloadPlan, Tunables, describe,
 };
 use crate::config::{DeployConfig, Overrides};
-use crate::io::link::Link;
-use crate::io::socket::BusOpener;
+use crate::node::core::RuntimeCore;
 use crate::notify::{Lifecycle, NoNotifier, Notice, Notifier, SdNotifier};
 use crate::record::{Level, Recorder};
-use crate::runtime::core::RuntimeCore;
 use crate::runtime::freshness::{FreshnessKeeper, FreshnessStats};
+use crate::runtime::link::Link;
+use crate::runtime::socket::BusOpener;
 use crate::supervisor::StepOutput;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -312,7 +312,7 @@ impl Service {
         let (mode, cycle) = (sup.mode(), sup.cycle());
         let faults = sup
             .stop_reason()
-            .map_or(crate::io::values::FaultBits::NONE, |r| r.fault_bit());
+            .map_or(crate::wire::values::FaultBits::NONE, |r| r.fault_bit());
         self.buf.clear();
         self.lifecycle.on_stop(mode, cycle, faults, &mut self.buf);
         self.notifier.send(&self.buf);

@@ -4,18 +4,18 @@
 use super::*;
 use crate::config::reload::{Change, ReloadOutcome, ReloadPlan, Tunables};
 use crate::correction::Calibration;
-use crate::io::clock::Clock;
-use crate::io::dbc::Codec;
-use crate::io::frame::Decoded;
-use crate::io::link::{Link, LinkConfig};
-use crate::io::socket::{FakeBusHandle, FakeOpener};
-use crate::runtime::clock::ScaledClock;
-use crate::runtime::mission::{Mission, StartMode};
+use crate::node::clock::Clock;
+use crate::node::mission::{Mission, StartMode};
+use crate::node::vehicle::{VehicleConfig, VehicleSim};
+use crate::runtime::link::{Link, LinkConfig};
+use crate::runtime::socket::{FakeBusHandle, FakeOpener};
 use crate::runtime::supervise::{RunConfig, supervise_with};
-use crate::runtime::vehicle::{VehicleConfig, VehicleSim};
+use crate::runtime::wall_clock::ScaledClock;
 use crate::safety::SafetyConfig;
 use crate::scenario::Scenario;
 use crate::supervisor::ControllerChoice;
+use crate::wire::dbc::Codec;
+use crate::wire::frame::Decoded;
 use std::cell::RefCell;
 use std::rc::Rc;
 

@@ -1,17 +1,17 @@
 //! The async loop of `benthic vehicle-sim`: a 100 Hz (clock time) integration tick that catches
 //! the plant up to the clock and sends the sensor frames due, `select!`ed against the CAN link.
 
-use crate::io::clock::Clock;
-use crate::io::frame::StatusMode;
-use crate::io::link::{Link, LinkEvent, LinkStats};
-use crate::io::socket::BusOpener;
 use crate::metrics::TrackingMetrics;
+use crate::node::clock::Clock;
+use crate::node::runner::SUBSTEP;
+use crate::node::vehicle::{VehicleSim, VehicleStats};
 use crate::record::{NoRecorder, Recorder, record_send};
-use crate::runtime::clock::ScaledClock;
+use crate::runtime::link::{Link, LinkEvent, LinkStats};
+use crate::runtime::socket::BusOpener;
 use crate::runtime::stats::CodecCounts;
 use crate::runtime::supervise::EndCause;
-use crate::runtime::vehicle::{VehicleSim, VehicleStats};
-use crate::sim::runner::SUBSTEP;
+use crate::runtime::wall_clock::ScaledClock;
+use crate::wire::frame::StatusMode;
 use serde::Serialize;
 use std::future::Future;
 use std::time::Duration;

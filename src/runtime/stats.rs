@@ -1,8 +1,8 @@
 //! Run statistics of the CAN runtime: latency percentiles and the control-tick deadline monitor
 //! (pure: durations in, counts out).
 
-use crate::io::frame::CodecStats;
 use crate::metrics::percentile_sorted;
+use crate::wire::frame::CodecStats;
 use serde::Serialize;
 use std::time::Duration;
 

@@ -7,15 +7,15 @@
 //! Single-threaded on purpose: the core is one state machine, the MPC solve is short against the
 //! period, and the kernel timestamps keep arrival times exact while the tick computes.
 
-use crate::io::clock::Clock;
-use crate::io::link::{Link, LinkConfig, LinkEvent, LinkStats};
-use crate::io::socket::BusOpener;
+use crate::node::clock::Clock;
+use crate::node::core::{CoreStats, RuntimeCore};
 use crate::record::{NoRecorder, Recorder, record_send};
-use crate::runtime::clock::ScaledClock;
-use crate::runtime::core::{CoreStats, RuntimeCore};
 use crate::runtime::histogram::LatencyHistogram;
+use crate::runtime::link::{Link, LinkConfig, LinkEvent, LinkStats};
 use crate::runtime::service::{Service, ServiceSummary};
+use crate::runtime::socket::BusOpener;
 use crate::runtime::stats::{CodecCounts, DeadlineMonitor, DeadlineStats, Percentiles};
+use crate::runtime::wall_clock::ScaledClock;
 use crate::safety::{Mode, StopReason};
 use crate::supervisor::{CommandCounters, InputCounters};
 use serde::Serialize;

@@ -3,15 +3,16 @@
 use super::*;
 use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
 use crate::correction::Calibration;
-use crate::io::dbc::Codec;
-use crate::io::frame::{Decoded, MotorSetpoint};
-use crate::io::socket::{FakeBusHandle, FakeOpener};
-use crate::io::values::ModeRequest;
-use crate::runtime::mission::{Mission, StartMode};
-use crate::runtime::vehicle::{VehicleConfig, VehicleSim};
+use crate::node::mission::{Mission, StartMode};
+use crate::node::vehicle::{VehicleConfig, VehicleSim};
+use crate::record::Observer;
+use crate::runtime::socket::{FakeBusHandle, FakeOpener};
 use crate::safety::SafetyConfig;
 use crate::scenario::Scenario;
 use crate::supervisor::ControllerChoice;
+use crate::wire::dbc::Codec;
+use crate::wire::frame::{Decoded, MotorSetpoint};
+use crate::wire::values::ModeRequest;
 
 fn mission(period: Option<Duration>) -> Mission {
     let mut s = Scenario::builtin("case1").expect("builtin");
@@ -81,7 +82,7 @@ async fn drive(
     loop {
         ticker.tick().await;
         let now = clock.now();
-        if now >= script.until || sim.last_status() == Some(crate::io::frame::StatusMode::Done) {
+        if now >= script.until || sim.last_status() == Some(crate::wire::frame::StatusMode::Done) {
             break;
         }
         if let Some((d, u)) = script.down {
@@ -286,20 +287,20 @@ async fn interface_down_and_up_reconnects_and_tracking_resumes_on_command() {
 #[derive(Default)]
 struct Calls {
     tx: Vec<(Duration, u16)>,
-    dropped: Vec<(Duration, u16, crate::io::link::TxOutcome)>,
+    dropped: Vec<(Duration, u16, crate::runtime::link::TxOutcome)>,
     link: Vec<(Duration, LinkEvent)>,
 }
 
-impl Recorder for Calls {
-    fn rx(&mut self, _: &crate::io::frame::RawFrame, _: Duration) {}
-    fn tx(&mut self, f: &crate::io::frame::RawFrame, at: Duration) {
+impl Observer for Calls {
+    fn rx(&mut self, _: &crate::wire::frame::RawFrame, _: Duration) {}
+    fn tx(&mut self, f: &crate::wire::frame::RawFrame, at: Duration) {
         self.tx.push((at, f.id));
     }
     fn tx_dropped(
         &mut self,
-        f: &crate::io::frame::RawFrame,
+        f: &crate::wire::frame::RawFrame,
         at: Duration,
-        o: crate::io::link::TxOutcome,
+        o: crate::runtime::link::TxOutcome,
     ) {
         self.dropped.push((at, f.id, o));
     }
@@ -309,10 +310,13 @@ impl Recorder for Calls {
     fn tick(
         &mut self,
         _: Duration,
-        _: &crate::runtime::core::Tick,
+        _: &crate::node::core::Tick,
         _: &crate::supervisor::Supervisor,
     ) {
     }
+}
+
+impl Recorder for Calls {
     fn finish(&mut self) -> Result<crate::record::RecordSummary, crate::record::RecordError> {
         Ok(crate::record::RecordSummary::default())
     }
@@ -320,7 +324,7 @@ impl Recorder for Calls {
 
 #[tokio::test(flavor = "current_thread", start_paused = true)]
 async fn frames_sent_while_the_link_is_down_are_recorded_as_dropped_with_the_link_events() {
-    use crate::io::link::TxOutcome;
+    use crate::runtime::link::TxOutcome;
     let m = mission(Some(Duration::from_millis(100)));
     let mut c = core(&m);
     let (opener, h) = FakeOpener::new();

@@ -12,7 +12,6 @@ pub mod actuator;
 pub mod chassis;
 pub mod current;
 pub mod plant;
-pub mod runner;
 pub mod sensor_config;
 pub mod sensors;
 pub mod sinkage;
@@ -97,6 +96,14 @@ pub(crate) fn count_and_warn(counter: &mut u64, what: &str) {
     *counter = counter.saturating_add(1);
     if counter.is_power_of_two() {
         tracing::warn!(count = *counter, "sim: {what}");
+    }
+}
+
+/// The truth model's track response is a calibration curve (the paper's polynomial) — the same
+/// type the controller believes in, scaled per track by the truth model's own factors.
+impl TrackResponse for crate::correction::TrackCurve {
+    fn track_speed_mps(&self, wheel_rad_s: f64) -> f64 {
+        crate::correction::TrackCurve::track_speed_mps(self, wheel_rad_s)
     }
 }
 

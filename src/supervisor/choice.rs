@@ -5,7 +5,7 @@ use crate::estimate::EstimatorKind;
 use serde::{Deserialize, Serialize};
 
 /// Which pose source feeds the MPC (the paper's three configurations).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 pub enum ControllerChoice {
     /// MPC on the raw measurements: the latest INS position fix, dead-reckoned with the wheel
     /// odometry since it arrived, and the latest INS heading (no filtering).

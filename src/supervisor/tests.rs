@@ -2,9 +2,9 @@
 //! 10 Hz (deterministic: simulated time only).
 use super::*;
 use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
+use crate::inputs::ModeRequest;
 use crate::inputs::SensorInput;
-use crate::io::frame::{SurfaceCommand, command_byte};
-use crate::io::values::ModeRequest;
+use crate::inputs::{SurfaceCommand, command_byte};
 use crate::safety::StartPolicy;
 use crate::scenario::Scenario;
 use crate::sim::plant::Plant;
@@ -52,6 +52,13 @@ fn rig(safety: Option<SafetyConfig>) -> Rig {
 }
 
 fn supervisor(controller: ControllerChoice) -> Supervisor {
+    supervisor_with(controller, &SafetyConfig::unattended()).expect("builds")
+}
+
+fn supervisor_with(
+    controller: ControllerChoice,
+    safety: &SafetyConfig,
+) -> Result<Supervisor, SupervisorError> {
     let s = scenario();
     let reference = s.reference().expect("reference");
     let u0 = reference.input(0);
@@ -65,17 +72,15 @@ fn supervisor(controller: ControllerChoice) -> Supervisor {
         limits: s.input_limits(),
         estimator: s.estimator,
     };
-    Supervisor::new(cfg, reference, Calibration::paper_2024(), u0).expect("builds")
+    Supervisor::new(cfg, reference, Calibration::paper_2024(), u0, safety)
 }
 
 fn rig_with(controller: ControllerChoice, safety: Option<SafetyConfig>) -> Rig {
     let s = scenario();
     let reference = s.reference().expect("reference");
     let u0 = reference.input(0);
-    let mut sup = authenticated(supervisor(controller));
-    if let Some(c) = safety {
-        sup = sup.with_safety(&c).expect("valid safety");
-    }
+    let safety = safety.unwrap_or_else(SafetyConfig::unattended);
+    let sup = authenticated(supervisor_with(controller, &safety).expect("valid safety"));
     let (l0, _) = sup.correct(Track::Left, u0.left_rad_s);
     let (r0, _) = sup.correct(Track::Right, u0.right_rad_s);
     let truth = Calibration::paper_2024();
@@ -486,18 +491,20 @@ fn dummy() -> Supervisor {
 }
 
 #[test]
-fn with_safety_rejects_a_command_age_below_the_period() {
+fn a_safety_table_with_a_command_age_below_the_period_is_refused() {
     let s = SafetyConfig {
         command_max_age_s: 0.05,
         ..SafetyConfig::default()
     };
-    let e = rig(None).sup.with_safety(&s).err().expect("rejected");
+    let e = supervisor_with(ControllerChoice::MpcKf, &s)
+        .err()
+        .expect("rejected");
     assert!(e.to_string().contains("command_max_age_s"), "{e}");
     let bad = SafetyConfig {
         dead_reckoning_s: -1.0,
         ..SafetyConfig::default()
     };
-    assert!(rig(None).sup.with_safety(&bad).is_err());
+    assert!(supervisor_with(ControllerChoice::MpcKf, &bad).is_err());
 }
 
 #[test]

@@ -2,9 +2,9 @@
 //! into `step`) and its gate for surface commands (authentication, freshness, age).
 
 use crate::auth::{Refusal, Verdict, Verifier};
+use crate::inputs::ModeRequest;
+use crate::inputs::SurfaceCommand;
 use crate::inputs::Track;
-use crate::io::frame::SurfaceCommand;
-use crate::io::values::ModeRequest;
 use crate::safety::{CommandEvents, SafetyConfig};
 use serde::Serialize;
 use std::time::Duration;

@@ -2,11 +2,11 @@
 
 use benthic::correction::{Calibration, InputUnit, TrackCurve};
 use benthic::inputs::Track;
-use benthic::io::clock::ManualClock;
 use benthic::model::VehicleParams;
+use benthic::node::clock::ManualClock;
+use benthic::node::runner::{RunResult, run_closed_loop};
 use benthic::scenario::Scenario;
 use benthic::sim::chassis::true_track_speed_mps;
-use benthic::sim::runner::{RunResult, run_closed_loop};
 use benthic::supervisor::ControllerChoice;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -1,10 +1,10 @@
 //! Closed-loop behaviour of `benthic sim` on the built-in scenarios, with numbers asserted.
 
 use benthic::correction::Calibration;
-use benthic::io::clock::ManualClock;
+use benthic::node::clock::ManualClock;
+use benthic::node::runner::{RunResult, run_closed_loop};
 use benthic::scenario::Scenario;
 use benthic::sim::TruthConfig;
-use benthic::sim::runner::{RunResult, run_closed_loop};
 use benthic::supervisor::ControllerChoice;
 
 fn run(s: &Scenario, c: ControllerChoice, correction: bool) -> RunResult {

@@ -2,9 +2,9 @@
 //! model's known values, and its accuracy against the paper's controllers and the NMPC.
 
 use benthic::correction::Calibration;
-use benthic::io::clock::ManualClock;
+use benthic::node::clock::ManualClock;
+use benthic::node::runner::{RunResult, run_closed_loop};
 use benthic::scenario::Scenario;
-use benthic::sim::runner::{RunResult, run_closed_loop};
 use benthic::supervisor::ControllerChoice;
 
 fn run(s: &Scenario, c: ControllerChoice) -> RunResult {

@@ -9,17 +9,17 @@
 use benthic::calibrate::{InputKind, parse_log};
 use benthic::correction::Calibration;
 use benthic::inputs::{SensorInput, Track};
-use benthic::io::dbc::Codec;
-use benthic::io::frame::{
-    Decoded, FaultBits, ModeRequest, RawFrame, SupervisorStatus, SurfaceCommand,
-};
+use benthic::node::core::{RuntimeCore, Tick};
+use benthic::node::mission::{Mission, StartMode};
+use benthic::node::vehicle::{VehicleConfig, VehicleSim};
 use benthic::route::terrain::Terrain;
-use benthic::runtime::core::{RuntimeCore, Tick};
-use benthic::runtime::mission::{Mission, StartMode};
-use benthic::runtime::vehicle::{VehicleConfig, VehicleSim};
 use benthic::safety::{Mode, SafetyConfig, StopReason};
 use benthic::scenario::Scenario;
 use benthic::supervisor::ControllerChoice;
+use benthic::wire::dbc::Codec;
+use benthic::wire::frame::{
+    Decoded, FaultBits, ModeRequest, RawFrame, SupervisorStatus, SurfaceCommand,
+};
 use proptest::prelude::*;
 use std::time::Duration;
 

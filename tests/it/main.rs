@@ -7,10 +7,12 @@ mod config;
 mod damaged;
 mod disturbance;
 mod fuzz;
+mod layers;
 #[path = "../common/python.rs"]
 mod python_env;
 mod record;
 mod record_python;
 mod replan;
+mod resolve;
 mod security;
 mod systemd;

@@ -2,17 +2,18 @@
 //! (bit-exact), identical content of two seeded recordings, the Foxglove channel layout,
 //! rotation, the first difference of a tampered log, candump logs, clean finish on SIGTERM.
 
-use benthic::io::clock::{ManualClock, MonotonicClock};
-use benthic::io::frame::Decoded;
+use benthic::node::clock::ManualClock;
+use benthic::node::inproc::InProcLoop;
+use benthic::node::recipe::RunRecipe;
 use benthic::record::Recorder;
 use benthic::record::candump_sink::CandumpRecorder;
 use benthic::record::channels;
-use benthic::record::recipe::RunRecipe;
 use benthic::replay::driver::{CheckOptions, replay};
 use benthic::replay::{candump_log, mcap_log};
-use benthic::runtime::inproc::InProcLoop;
+use benthic::runtime::wall_clock::MonotonicClock;
 use benthic::safety::SafetyConfig;
 use benthic::supervisor::ControllerChoice;
+use benthic::wire::frame::Decoded;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -100,7 +101,7 @@ fn sim_record_then_replay_check_is_bit_exact() {
 /// does not depend on how many other jobs share the host's cores.
 struct ThreadCpuClock;
 
-impl benthic::io::clock::Clock for ThreadCpuClock {
+impl benthic::node::clock::Clock for ThreadCpuClock {
     fn now(&self) -> Duration {
         let s = std::fs::read_to_string("/proc/thread-self/schedstat")
             .expect("/proc/thread-self/schedstat (Linux with CONFIG_SCHED_INFO)");
@@ -222,7 +223,7 @@ fn check_reports_the_first_difference_with_its_time_and_both_values() {
     let mut log = mcap_log::read(std::slice::from_ref(&p)).expect("read");
     let recipe = log.recipe.clone().expect("recipe");
     // A recorded setpoint 0.002 rad/s off, re-encoded with a valid counter and CRC.
-    let codec = benthic::io::dbc::Codec::embedded().expect("codec");
+    let codec = benthic::wire::dbc::Codec::embedded().expect("codec");
     let sp = log.outputs[40]
         .setpoint
         .as_mut()

@@ -1,9 +1,9 @@
 //! Paper Case 2 and the dead zone in closed loop, and `benthic plan` as a user runs it.
 
 use benthic::correction::Calibration;
-use benthic::io::clock::ManualClock;
+use benthic::node::clock::ManualClock;
+use benthic::node::runner::run_closed_loop;
 use benthic::scenario::Scenario;
-use benthic::sim::runner::run_closed_loop;
 use benthic::supervisor::ControllerChoice;
 use std::process::Command;
 

@@ -5,9 +5,9 @@
 
 use crate::harness::*;
 use crate::stall::timed;
-use benthic::io::dbc::MessageKind;
-use benthic::io::frame::{Decoded, RawFrame, StatusMode};
-use benthic::io::values::ModeRequest;
+use benthic::wire::dbc::MessageKind;
+use benthic::wire::frame::{Decoded, RawFrame, StatusMode};
+use benthic::wire::values::ModeRequest;
 use std::time::Duration;
 
 #[test]

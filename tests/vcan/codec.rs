@@ -2,8 +2,8 @@
 //! tests): bit-exact round trips, and corrupt, short and unknown frames rejected after the bus.
 
 use crate::harness::{Vcan, codec};
-use benthic::io::frame::{Decoded, FrameError, MotorSetpoint, RawFrame};
-use benthic::io::socket::{BusEvent, from_can_frame, to_can_frame};
+use benthic::runtime::socket::{BusEvent, from_can_frame, to_can_frame};
+use benthic::wire::frame::{Decoded, FrameError, MotorSetpoint, RawFrame};
 use socketcan::{CanSocket, Socket};
 use std::time::Duration;
 

@@ -6,8 +6,8 @@
 use crate::harness::*;
 use crate::inject::*;
 use crate::stall::timed;
-use benthic::io::dbc::MessageKind;
-use benthic::io::frame::{Decoded, StatusMode};
+use benthic::wire::dbc::MessageKind;
+use benthic::wire::frame::{Decoded, StatusMode};
 use serde_json::Value;
 use std::time::Duration;
 
@@ -480,16 +480,23 @@ fn forced_solver_failures_bridge_three_cycles_then_ramp_stop_to_a_fault() {
 }
 
 #[test]
-fn forced_solver_time_out_takes_the_failure_path_to_a_ramp_stop() {
+fn forced_solver_budget_exhaustion_takes_the_failure_path_to_a_ramp_stop() {
     timed(
-        "forced_solver_time_out_takes_the_failure_path_to_a_ramp_stop",
+        "forced_solver_budget_exhaustion_takes_the_failure_path_to_a_ramp_stop",
         Duration::from_millis(200),
         || {
             let _vcan = Vcan::new("bvcan17");
             let sniff = Sniffer::start("bvcan17");
-            let safety = relaxed("timeout", "");
-            // Clarabel with 1e-6 of the period: MaxTime on every cycle, from the first.
-            let (run, vehicle) = pair("bvcan17", "case1-10hz-timeout.toml", "1", &safety, &[], &[]);
+            let safety = relaxed("budget", "");
+            // Clarabel with one iteration: MaxIterations on every cycle, from the first.
+            let (run, vehicle) = pair(
+                "bvcan17",
+                "case1-10hz-max-iter.toml",
+                "1",
+                &safety,
+                &[],
+                &[],
+            );
             let stopping = sniff.wait_for("Stopping", 0, Duration::from_secs(20), |s| {
                 status_is(s, StatusMode::Stopping)
             });
@@ -504,7 +511,7 @@ fn forced_solver_time_out_takes_the_failure_path_to_a_ramp_stop() {
                 .count();
             let ramp = wall(frames[stopping].at, frames[fault].at).as_secs_f64();
             eprintln!(
-                "forced solver time-out over vcan: {tracked} Tracking status(es) before Stopping, ramp {ramp:.2} s to Fault; exhausted {}",
+                "forced solver budget exhaustion over vcan: {tracked} Tracking status(es) before Stopping, ramp {ramp:.2} s to Fault; exhausted {}",
                 r["inputs"]["solver_exhausted"]
             );
             assert_eq!(

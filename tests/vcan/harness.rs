@@ -1,10 +1,10 @@
 //! The vcan test harness: per-test vcan interfaces, the `benthic` processes, a frame sniffer
 //! with kernel timestamps and a surface node that sends commands.
 
-use benthic::io::dbc::{Codec, MessageKind};
-use benthic::io::frame::{Decoded, MotorSetpoint, RawFrame, StatusMode, SurfaceCommand};
-use benthic::io::socket::{BusEvent, from_can_frame, to_can_frame};
-use benthic::io::values::ModeRequest;
+use benthic::runtime::socket::{BusEvent, from_can_frame, to_can_frame};
+use benthic::wire::dbc::{Codec, MessageKind};
+use benthic::wire::frame::{Decoded, MotorSetpoint, RawFrame, StatusMode, SurfaceCommand};
+use benthic::wire::values::ModeRequest;
 use serde_json::Value;
 use socketcan::{CanSocket, Socket, SocketOptions};
 use std::process::{Child, Command, Stdio};

@@ -24,11 +24,11 @@ mod service;
 mod soak;
 mod stall;
 
-use benthic::io::dbc::MessageKind;
-use benthic::io::frame::{RawFrame, StatusMode};
-use benthic::io::link::{Link, LinkConfig, LinkEvent};
-use benthic::io::socket::{BusEvent, CanBus, SocketCanBus, SocketCanOpener, is_link_down};
-use benthic::io::values::ModeRequest;
+use benthic::runtime::link::{Link, LinkConfig, LinkEvent};
+use benthic::runtime::socket::{BusEvent, CanBus, SocketCanBus, SocketCanOpener, is_link_down};
+use benthic::wire::dbc::MessageKind;
+use benthic::wire::frame::{RawFrame, StatusMode};
+use benthic::wire::values::ModeRequest;
 use harness::*;
 use serde_json::Value;
 use stall::timed;
@@ -315,7 +315,7 @@ fn interface_down_and_up_the_runtime_recovers_and_resumes() {
                 wall(up_at, back_at)
             );
             // Both processes re-open with a back-off doubling from 20 ms to at most 500 ms
-            // (io::link::LinkConfig): the setpoints are back within one back-off step and one
+            // (runtime::link::LinkConfig): the setpoints are back within one back-off step and one
             // period of `up`.
             let resume = wall(up_at, back_at);
             assert!(

@@ -5,9 +5,9 @@
 
 use crate::harness::*;
 use crate::stall::timed;
-use benthic::io::candump::parse_log;
-use benthic::io::frame::RawFrame;
 use benthic::replay::mcap_log;
+use benthic::wire::candump::parse_log;
+use benthic::wire::frame::RawFrame;
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};

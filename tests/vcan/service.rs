@@ -4,7 +4,7 @@
 
 use crate::harness::*;
 use crate::stall::timed;
-use benthic::io::dbc::MessageKind;
+use benthic::wire::dbc::MessageKind;
 use serde_json::Value;
 use std::os::unix::net::UnixDatagram;
 use std::process::{Child, Command, Stdio};

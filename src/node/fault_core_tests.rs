@@ -1,0 +1,280 @@
+//! Faults at the core level, frame by frame on the manual (injected) clock: clock jumps,
+//! non-finite values at the supervisor's input boundary, forced solver failures, a drive that
+//! ignores its setpoints, and the vehicle-side injections (`--fault`) the vcan tests use.
+use super::tests::{Loop, mission, rig};
+use super::*;
+use crate::correction::Calibration;
+use crate::inputs::Track;
+use crate::node::clock::Clock;
+use crate::node::inject::{FaultSpec, fail_windows};
+use crate::node::vehicle::{VehicleConfig, VehicleSim};
+use crate::safety::{SafetyConfig, StopReason};
+use crate::supervisor::ControllerChoice;
+
+const T: Duration = Duration::from_millis(100);
+
+fn safety() -> SafetyConfig {
+    SafetyConfig::unattended()
+}
+
+/// The 10 Hz loop with vehicle faults and/or a failing controller.
+fn faulty(vehicle: &[&str], run: &[&str]) -> Loop {
+    faulty_on(mission(Some(T)), vehicle, run)
+}
+
+/// Case 1 at 10 Hz with USBL fixes.
+fn usbl_mission() -> crate::node::mission::Mission {
+    let s = crate::scenario::Scenario::from_toml_str(
+        include_str!("../../tests/data/case1-10hz-usbl.toml"),
+        "case1-10hz-usbl.toml",
+    )
+    .expect("scenario");
+    crate::node::mission::Mission::new(s, None, crate::node::mission::StartMode::Flying)
+        .expect("mission")
+}
+
+fn faulty_on(m: crate::node::mission::Mission, vehicle: &[&str], run: &[&str]) -> Loop {
+    let mut l = rig(Some(T), safety());
+    let cal = Calibration::paper_2024();
+    let parse = |v: &[&str]| -> Vec<FaultSpec> {
+        v.iter()
+            .map(|s| FaultSpec::parse(s).expect("spec"))
+            .collect()
+    };
+    let sup = m
+        .supervisor(ControllerChoice::MpcKf, true, &cal, &safety(), 1.0)
+        .expect("supervisor")
+        .with_failing_controller(fail_windows(&parse(run), T));
+    let launch = m.launch_setpoints(&cal, true);
+    let cfg = VehicleConfig {
+        faults: parse(vehicle),
+        ..VehicleConfig::default()
+    };
+    l.core = RuntimeCore::new(Codec::embedded().expect("codec"), sup);
+    l.sim = VehicleSim::new(Codec::embedded().expect("codec"), m, launch, cfg).expect("sim");
+    l
+}
+
+fn zero(l: &Loop, t: &Tick) -> bool {
+    let s = l.setpoint(&t.setpoint);
+    s.left_rad_s == 0.0 && s.right_rad_s == 0.0 && !s.enable
+}
+
+#[test]
+fn clock_jumps_forward_stop_on_stale_sensors_and_backward_ones_are_held_and_counted() {
+    let mut l = rig(Some(T), safety());
+    l.ticks(30);
+    assert_eq!(l.core.mode(), Mode::Tracking);
+    // Backwards: a tick dated 5 s before the last one is held at the last tick's time.
+    let last = l.core.last_tick;
+    let t = l.core.tick(last.saturating_sub(Duration::from_secs(5)));
+    assert_eq!(l.core.stats().clock_backwards, 1);
+    assert_eq!(t.out.mode, Mode::Tracking);
+    assert!(l.setpoint(&t.setpoint).enable);
+    assert_eq!(
+        l.core.last_tick, last,
+        "time never runs backwards in the core"
+    );
+    // A frame stamped an hour before the last tick (a wall-clock step under a kernel stamp)
+    // is moved up to it: it can neither expire a watchdog nor rewind the estimator.
+    l.ticks(5);
+    let f = l
+        .core
+        .codec()
+        .encode_sensor(
+            &crate::inputs::SensorInput::Encoder {
+                track: Track::Left,
+                wheel_speed_rad_s: 1.0,
+                ticks: 0,
+            },
+            Duration::ZERO,
+        )
+        .expect("a valid encoder frame encodes");
+    let before = l.core.stats().sensor_inputs;
+    l.core.on_frame(&f, Duration::ZERO);
+    assert_eq!(
+        l.core.stats().sensor_inputs,
+        before + 1,
+        "the hour-old frame is accepted at the last tick's time, not rejected as too old"
+    );
+    assert_eq!(l.ticks(1)[0].out.mode, Mode::Tracking);
+    // Forwards: the tick time jumps 2 s with no frame in between (a stall, or a clock step):
+    // the sensors are 2 s old, a fast stop: zero within 2 ticks, then Fault.
+    let jump = l.core.last_tick + Duration::from_secs(2);
+    let a = l.core.tick(jump);
+    let b = l.core.tick(jump + T);
+    assert_eq!(a.out.stop_reason, Some(StopReason::EncoderTimeout));
+    assert!(zero(&l, &b), "zero at the second tick after the jump");
+    assert_eq!(l.core.tick(jump + 2 * T).out.mode, Mode::Fault);
+}
+
+#[test]
+fn the_runtime_clock_is_monotonic() {
+    // `ScaledClock` is tokio's monotonic `Instant` scaled; a wall-clock step cannot move it.
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_time()
+        .start_paused(true)
+        .build()
+        .expect("rt");
+    rt.block_on(async {
+        let c = crate::runtime::wall_clock::ScaledClock::new(20.0);
+        let mut prev = c.now();
+        for i in 0..2000u64 {
+            tokio::time::advance(Duration::from_micros(i % 7)).await;
+            let now = c.now();
+            assert!(now >= prev);
+            prev = now;
+        }
+        let hour = Duration::from_secs(3600);
+        let now = c.now();
+        let past = c.from_kernel(std::time::SystemTime::now() - hour);
+        let future = c.from_kernel(std::time::SystemTime::now() + hour);
+        assert!(past <= now && future == now, "{past:?} {future:?} {now:?}");
+    });
+}
+
+#[test]
+fn non_finite_values_at_the_supervisor_input_boundary_are_rejected_and_counted() {
+    use crate::inputs::{SensorInput, Stamped};
+    let mut l = rig(Some(T), safety());
+    l.ticks(20);
+    let now = l.core.last_tick;
+    let bad = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY];
+    let mut inputs = Vec::new();
+    for x in bad {
+        inputs.extend([
+            SensorInput::Encoder {
+                track: Track::Left,
+                wheel_speed_rad_s: x,
+                ticks: 0,
+            },
+            SensorInput::InsAttitude {
+                heading_rad: x,
+                yaw_rate_rad_s: 0.0,
+                heading_sigma_rad: 0.01,
+            },
+            SensorInput::InsAttitude {
+                heading_rad: 0.0,
+                yaw_rate_rad_s: 0.0,
+                heading_sigma_rad: x,
+            },
+            SensorInput::InsPosition {
+                east_m: x,
+                north_m: 0.0,
+                sigma_m: 0.5,
+                valid_at: now,
+            },
+            SensorInput::UsblFix {
+                east_m: 0.0,
+                north_m: x,
+                sigma_m: 2.0,
+                valid_at: now,
+            },
+            SensorInput::UsblFix {
+                east_m: 0.0,
+                north_m: 0.0,
+                sigma_m: x,
+                valid_at: now,
+            },
+        ]);
+    }
+    let n = inputs.len() as u64;
+    let before = l.core.supervisor().counters().rejected_invalid;
+    for input in inputs {
+        l.core.supervisor_mut().ingest(&Stamped {
+            received_at: now,
+            input,
+        });
+    }
+    let t = l.ticks(1).remove(0);
+    assert_eq!(l.core.supervisor().counters().rejected_invalid - before, n);
+    assert_eq!(t.out.mode, Mode::Tracking);
+    let s = l.setpoint(&t.setpoint);
+    assert!(s.enable && s.left_rad_s.is_finite() && s.right_rad_s.is_finite());
+    assert!(t.out.estimate.is_some_and(|p| p.is_finite()));
+}
+
+#[test]
+fn forced_solver_failures_bridge_with_the_shifted_plan_then_ramp_to_a_fault() {
+    // Two failing cycles: bridged, tracking goes on.
+    let mut l = faulty(&[], &["solver-fail@2+0.2"]);
+    l.ticks(60);
+    let c = l.core.supervisor().counters();
+    assert_eq!((c.solver_fallbacks, c.solver_exhausted), (2, 0));
+    assert_eq!(l.core.mode(), Mode::Tracking);
+    // For good: K = 3 fallbacks, then exhausted, a ramp stop and Fault.
+    let mut l = faulty(&[], &["solver-fail@2"]);
+    let ticks = l.ticks(150);
+    let c = l.core.supervisor().counters();
+    assert_eq!((c.solver_fallbacks, c.solver_exhausted), (3, 1));
+    let first_fail = 20; // 2 s of cycles after the first driving tick (tick 0)
+    let stop = ticks
+        .iter()
+        .position(|t| t.out.mode == Mode::Stopping)
+        .expect("stopping");
+    assert_eq!(stop, first_fail + 3, "stopping at the 4th failed cycle");
+    let rest = ticks
+        .iter()
+        .position(|t| t.out.mode == Mode::Fault)
+        .expect("fault");
+    assert!(zero(&l, &ticks[rest]));
+    assert_eq!(
+        l.core.supervisor().stop_reason(),
+        Some(StopReason::SolverExhausted)
+    );
+    eprintln!("solver failure: stop ramp {} ticks", rest - stop);
+}
+
+#[test]
+fn a_drive_that_ignores_its_setpoints_is_stopped_within_the_ack_timeout() {
+    let mut l = faulty(&["drive-stall@3"], &[]);
+    let ticks = l.ticks(80);
+    let c = l.core.supervisor().counters();
+    assert_eq!(c.drive_unresponsive, 1);
+    let stop = ticks
+        .iter()
+        .position(|t| t.out.stop_reason == Some(StopReason::DriveUnresponsive))
+        .expect("stopped");
+    let zero_at = ticks[stop..]
+        .iter()
+        .position(|t| zero(&l, t))
+        .expect("zero")
+        + stop;
+    // Stall at 3 s after the launch (tick ~30): the wheels coast down past the 2 rad/s
+    // tolerance, then 1 s of divergence, then ≤ 2 ticks to zero.
+    eprintln!("drive stall: stop at tick {stop}, zero at tick {zero_at}");
+    assert!(stop > 30 && stop <= 30 + 10 + 10, "{stop}");
+    assert!(zero_at - stop <= 2);
+    assert_eq!(ticks[zero_at + 1].out.mode, Mode::Fault);
+}
+
+#[test]
+fn vehicle_faults_reach_the_supervisor_as_intended() {
+    // USBL jumps are rejected by the gate and counted; a delayed USBL fix is still used.
+    let mut l = faulty_on(usbl_mission(), &["usbl-jump@0=10"], &[]);
+    l.ticks(400);
+    let (c, v) = (l.core.supervisor().counters(), l.sim.stats());
+    assert!(v.fault_usbl_jumped >= 3, "{v:?}");
+    assert_eq!(c.rejected_outlier, v.fault_usbl_jumped, "{c:?}");
+    let mut l = faulty_on(usbl_mission(), &["fix-delay@0=3"], &[]);
+    l.ticks(400);
+    let (c, v) = (l.core.supervisor().counters(), l.sim.stats());
+    assert!(v.fault_fixes_delayed >= 3, "{v:?}");
+    assert_eq!((c.rejected_too_old, c.rejected_outlier), (0, 0), "{c:?}");
+    assert!(l.sim.tracking().max_m < 0.6);
+    // A fix outage suppresses INS position and USBL; the attitude silence stops fast.
+    let mut l = faulty(&["fix-outage@1+5"], &[]);
+    l.ticks(100);
+    assert!(l.sim.stats().fault_frames_suppressed >= 5);
+    assert_eq!(
+        l.core.mode(),
+        Mode::Tracking,
+        "5 s < 30 s of dead reckoning"
+    );
+    let mut l = faulty(&["ins-silence@2"], &[]);
+    l.ticks(60);
+    assert_eq!(
+        l.core.supervisor().stop_reason(),
+        Some(StopReason::InsTimeout)
+    );
+}
