@@ -16,7 +16,7 @@
 #   BENTHIC_VCAN_DIR      where fetch.sh unpacked (default /var/tmp/benthic-vcan)
 #   BENTHIC_VCAN_RW       colon-separated host directories to mount read-write (default none)
 #   BENTHIC_VCAN_MEM      guest memory (default 1G; a sparse file in $TMPDIR backs it)
-#   BENTHIC_VCAN_TIMEOUT  seconds before the guest is killed (default 900; exit 124)
+#   BENTHIC_VCAN_TIMEOUT  seconds before the guest is killed (default 1800; exit 124)
 #   BENTHIC_VCAN_KEEP=1   keep the run directory (cmd.sh, console.log, out, err, rc)
 # Exit status: COMMAND's; 124 on timeout; 125 if the guest failed around the command. On 124
 # and 125 it prints the cause in one line when it knows it, the last test started, the guest's
@@ -66,7 +66,7 @@ echo "rw_dirs='$rw'" >"$run/guest.env"
 
 # Kernel parameters: hostfs root, our init (bash reads the script, so it needs no exec bit);
 # pty.legacy_count=0 saves ~2 s of boot; the console goes to console.log.
-timeout -k 5 "${BENTHIC_VCAN_TIMEOUT:-900}" "$uml" \
+timeout -k 5 "${BENTHIC_VCAN_TIMEOUT:-1800}" "$uml" \
   mem="${BENTHIC_VCAN_MEM:-1G}" root=/dev/root rootfstype=hostfs rootflags=/ ro quiet \
   pty.legacy_count=0 con=null ssl=null con0=null,fd:3 init=/bin/bash \
   benthic_run="$run" benthic_bb="$bb" benthic_mods="$mods" -- "$here/uml-init" \
@@ -95,7 +95,7 @@ if [ -z "$cause" ]; then
   if grep -qiE 'out of memory|oom-kill' "$run/console.log" 2>/dev/null; then
     cause="the guest ran out of memory (mem=${BENTHIC_VCAN_MEM:-1G}; raise BENTHIC_VCAN_MEM)"
   elif [ "$rc" -eq 124 ]; then
-    cause="the guest ran longer than BENTHIC_VCAN_TIMEOUT=${BENTHIC_VCAN_TIMEOUT:-900} s and was killed"
+    cause="the guest ran longer than BENTHIC_VCAN_TIMEOUT=${BENTHIC_VCAN_TIMEOUT:-1800} s and was killed"
   elif grep -q 'Kernel panic' "$run/console.log" 2>/dev/null; then
     cause="the guest kernel panicked (console below)"
   else
