@@ -33,7 +33,7 @@ fn data(name: &str) -> PathBuf {
 }
 
 /// The paper's calibration with every coefficient scaled: a track believed `factor` × faster.
-fn scaled_paper(factor: f64) -> Calibration {
+pub(crate) fn scaled_paper(factor: f64) -> Calibration {
     let mut c = Calibration::paper_2024();
     let curve = |t: &TrackCurve| {
         let coefficients = t

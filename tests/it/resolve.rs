@@ -64,19 +64,7 @@ fn sim_json(args: &[&str], cwd: &Path) -> serde_json::Value {
 /// A calibration the controller would not believe by default: the paper's, tracks believed 8 %
 /// slower.
 fn slower() -> Calibration {
-    use benthic::correction::{InputUnit, TrackCurve};
-    let mut c = Calibration::paper_2024();
-    let curve = |t: &TrackCurve| {
-        let coefficients = t
-            .forward()
-            .coefficients()
-            .iter()
-            .map(|k| k * 0.92)
-            .collect();
-        TrackCurve::new(InputUnit::RevPerS, coefficients, t.forward().range()).unwrap()
-    };
-    c.left = curve(&c.left);
-    c.right = curve(&c.right);
+    let mut c = super::calibrate::scaled_paper(0.92);
     c.name = "slower".into();
     c
 }
