@@ -77,7 +77,8 @@ struct MissionArgs {
     /// CAN interface, e.g. can0 or vcan0 (`run`: default the config's [can] iface).
     #[arg(long)]
     iface: Option<String>,
-    /// Scenario TOML file, or the name of a built-in scenario (as for `sim`; default case1).
+    /// A built-in scenario (case1, two-turn, case2, dead-zone) or else a scenario TOML file, as
+    /// for `sim` (default case1).
     #[arg(long)]
     scenario: Option<String>,
     /// Control period in ms (default: the scenario's period_s; an override resamples the route).
@@ -90,7 +91,8 @@ struct MissionArgs {
     /// rest.
     #[arg(long, value_enum)]
     start: Option<StartMode>,
-    /// Calibration TOML the controller uses (default: the embedded paper-2024 calibration).
+    /// Calibration TOML the controller uses (default: the one the scenario names with
+    /// `calibration = "…"`, else the embedded paper-2024 calibration).
     #[arg(long)]
     calibration: Option<PathBuf>,
     /// Without the wheel-speed correction.
@@ -127,7 +129,8 @@ struct VehicleSimArgs {
 
 #[derive(clap::Args)]
 struct SimArgs {
-    /// Scenario TOML file, or the name of a built-in (case1, two-turn).
+    /// A built-in scenario (case1, two-turn, case2, dead-zone) or else a scenario TOML file
+    /// (its `terrain` and `calibration` files are relative to it).
     #[arg(long, default_value = "case1")]
     scenario: String,
     /// mpc | mpc-kf | mpc-akf | mpc-akf-d | nmpc | nmpc-rti | paper (the first three) | all.
@@ -144,7 +147,8 @@ struct SimArgs {
     /// Run only with the wheel-speed correction.
     #[arg(long)]
     correction_only: bool,
-    /// Calibration TOML the controller uses (default: the embedded paper-2024 calibration).
+    /// Calibration TOML the controller uses (default: the one the scenario names with
+    /// `calibration = "…"`, else the embedded paper-2024 calibration).
     #[arg(long)]
     calibration: Option<PathBuf>,
     /// Override the scenario's seed.
@@ -226,6 +230,9 @@ fn chassis(args: SimArgs) -> Result<()> {
     let Some(out) = &args.out else {
         bail!("--chassis-test needs --out FILE.csv");
     };
+    if args.record.record.is_some() {
+        bail!("--chassis-test writes a CSV log (--out), not a recording: drop --record");
+    }
     let mut scenario = load_scenario(&args.scenario)?;
     if let Some(seed) = args.seed {
         scenario.seed = seed;
@@ -335,6 +342,12 @@ fn obstacles(m: &Mission) -> Vec<(f64, f64, f64)> {
 }
 
 fn sim_record(args: SimArgs) -> Result<()> {
+    if args.out.is_some() {
+        bail!(
+            "--out (CSV, summary.json, plots) is not written with --record: run `benthic sim` \
+             without --record for them; the recording itself has every cycle"
+        );
+    }
     // One recording is one run: one controller (default that of `run`), with the correction
     // unless --no-correction.
     let controller = match args.controller.as_ref().map(|c| c.0.as_slice()) {

@@ -170,9 +170,28 @@ pub fn sim_record(
             tee.poll(lp.now());
         }
     }
-    let mut v = serde_json::to_value(lp.summary(recipe.correction))?;
+    let s = lp.summary(recipe.correction);
+    let mut v = serde_json::to_value(&s)?;
     if let Some(o) = v.as_object_mut() {
         o.insert("interrupted".into(), interrupted.into());
+        // The one run in the shape of `benthic sim --json`'s `runs`, so that a script reads both.
+        let t = &s.tracking;
+        o.insert(
+            "runs".into(),
+            serde_json::json!([{
+                "controller": s.controller,
+                "correction": s.correction,
+                "cycles": s.cycles,
+                "rms_m": t.rms_m,
+                "max_m": t.max_m,
+                "mean_sq_m2": t.mean_sq_m2,
+                "lat_rms_m": t.lat_rms_m,
+                "lat_max_m": t.lat_max_m,
+                "lon_rms_m": t.lon_rms_m,
+                "final_mode": s.final_mode.as_str(),
+                "min_clearance_m": s.min_clearance_m,
+            }]),
+        );
     }
     let v = with_record(v, &mut tee)?;
     if json {
@@ -220,29 +239,41 @@ pub struct ReplayArgs {
     /// candump logs: setpoint tolerance of --check in rad/s (0 = identical frames).
     #[arg(long, default_value_t = 0.0)]
     pub tolerance_rad_s: f64,
-    /// candump logs (no recipe inside): the recorded run's configuration, as for `run`.
-    #[arg(long, default_value = "case1")]
-    pub scenario: String,
-    #[arg(long, value_enum, default_value = "mpc-kf")]
-    pub controller: ControllerChoice,
+    /// candump logs only (no recipe inside; an MCAP recording carries its own, and these are
+    /// refused with it): the recorded run's scenario, as for `run` (default case1).
+    #[arg(long)]
+    pub scenario: Option<String>,
+    /// candump logs only: the recorded run's controller (default mpc-kf).
+    #[arg(long, value_enum)]
+    pub controller: Option<ControllerChoice>,
+    /// candump logs only: the recorded run's control period override, ms.
     #[arg(long)]
     pub period_ms: Option<u64>,
-    #[arg(long, value_enum, default_value = "flying")]
-    pub start: StartMode,
+    /// candump logs only: the recorded run's start (default flying).
+    #[arg(long, value_enum)]
+    pub start: Option<StartMode>,
+    /// candump logs only: the calibration the recorded run's controller used.
     #[arg(long)]
     pub calibration: Option<PathBuf>,
+    /// candump logs only: the recorded run ran without the wheel-speed correction.
     #[arg(long)]
     pub no_correction: bool,
+    /// candump logs only: the recorded run's seed override.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// candump logs only: the recorded run's safety table (TOML).
     #[arg(long)]
     pub safety: Option<PathBuf>,
+    /// candump logs only: the recorded run started without a surface Track command.
     #[arg(long)]
     pub auto_start: bool,
+    /// candump logs only: the recorded run's surface-link timeout, s.
     #[arg(long)]
     pub link_timeout_s: Option<f64>,
-    #[arg(long, default_value_t = 1.0)]
-    pub time_scale: f64,
+    /// candump logs only: the recorded run's time scale (candump stamps are wall time;
+    /// default 1).
+    #[arg(long)]
+    pub time_scale: Option<f64>,
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
@@ -250,6 +281,28 @@ pub struct ReplayArgs {
     /// recording names the key by id only).
     #[arg(long)]
     pub command_key: Option<PathBuf>,
+}
+
+impl ReplayArgs {
+    /// The candump-only options given on the command line.
+    fn candump_options(&self) -> Vec<&'static str> {
+        [
+            ("--scenario", self.scenario.is_some()),
+            ("--controller", self.controller.is_some()),
+            ("--period-ms", self.period_ms.is_some()),
+            ("--start", self.start.is_some()),
+            ("--calibration", self.calibration.is_some()),
+            ("--no-correction", self.no_correction),
+            ("--seed", self.seed.is_some()),
+            ("--safety", self.safety.is_some()),
+            ("--auto-start", self.auto_start),
+            ("--link-timeout-s", self.link_timeout_s.is_some()),
+            ("--time-scale", self.time_scale.is_some()),
+        ]
+        .into_iter()
+        .filter_map(|(name, given)| given.then_some(name))
+        .collect()
+    }
 }
 
 fn read_log(
@@ -260,10 +313,24 @@ fn read_log(
     let first = &logs[0];
     let head = benthic::fsio::read_head(first, "recording", 8192)?;
     match detect(first, &head)? {
-        Format::Mcap if logs.len() == 1 => Ok(mcap_log::read_run(first)?),
-        Format::Mcap => Ok(mcap_log::read(logs)?),
+        Format::Mcap => {
+            let given = args.candump_options();
+            if !given.is_empty() {
+                bail!(
+                    "{}: {} describe(s) the run of a candump log; an MCAP recording carries its \
+                     own recipe, which replay uses",
+                    first.display(),
+                    given.join(", ")
+                );
+            }
+            if logs.len() == 1 {
+                Ok(mcap_log::read_run(first)?)
+            } else {
+                Ok(mcap_log::read(logs)?)
+            }
+        }
         Format::Candump => {
-            let (mut log, skipped) = candump_log::read(logs, args.time_scale)?;
+            let (mut log, skipped) = candump_log::read(logs, args.time_scale.unwrap_or(1.0))?;
             if skipped > 0 {
                 eprintln!("benthic replay: {skipped} remote/error/29-bit frames skipped");
             }
@@ -287,7 +354,7 @@ fn progress_bar(ticks: u64) -> indicatif::ProgressBar {
 
 /// `benthic replay`.
 pub fn replay_cmd(args: &ReplayArgs, candump_recipe: &dyn Fn() -> Result<RunRecipe>) -> Result<()> {
-    check_time_scale(args.time_scale).context("--time-scale")?;
+    check_time_scale(args.time_scale.unwrap_or(1.0)).context("--time-scale")?;
     check_time_scale(args.rate).context("--rate")?;
     if let Some(out) = &args.recover {
         let r = mcap_log::recover(
@@ -420,13 +487,13 @@ pub fn replay_recipe(a: &ReplayArgs) -> Result<RunRecipe> {
         None => None,
     };
     let flags = RunFlags {
-        scenario: Some(a.scenario.clone()),
+        scenario: Some(a.scenario.clone().unwrap_or_else(|| "case1".into())),
         period_ms: a.period_ms,
-        start: Some(a.start),
+        start: a.start,
         seed: a.seed,
         calibration: a.calibration.clone(),
         no_correction: a.no_correction,
-        controller: Some(a.controller),
+        controller: Some(a.controller.unwrap_or(ControllerChoice::MpcKf)),
         safety,
         auto_start: a.auto_start,
         link_timeout_s: a.link_timeout_s,
@@ -434,5 +501,5 @@ pub fn replay_recipe(a: &ReplayArgs) -> Result<RunRecipe> {
     };
     let cwd = std::env::current_dir().context("cannot read the working directory")?;
     let cfg = DeployConfig::from_overrides(&flags.overrides(&cwd)?)?;
-    Ok(cfg.recipe(a.time_scale))
+    Ok(cfg.recipe(a.time_scale.unwrap_or(1.0)))
 }

@@ -53,7 +53,8 @@ const TOP_LEVEL: [&str; 9] = [
 
 #[derive(Debug, Error)]
 pub enum ConfigError {
-    #[error("{origin}: cannot read: {message}")]
+    /// `message` names the file.
+    #[error("{message}")]
     Read { origin: String, message: String },
     #[error("{}", render_issues(origin, issues))]
     Invalid { origin: String, issues: Vec<Issue> },
@@ -197,10 +198,12 @@ impl DeployConfig {
     /// Reads `path` from the file system and validates it with `overrides` laid over it.
     pub fn load(path: &Path, overrides: &Overrides) -> Result<Self, ConfigError> {
         let origin = path.display().to_string();
-        let text = Fs.read(path).map_err(|message| ConfigError::Read {
-            origin: origin.clone(),
-            message,
-        })?;
+        let text = Fs
+            .read(path, "config")
+            .map_err(|message| ConfigError::Read {
+                origin: origin.clone(),
+                message,
+            })?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         Self::from_toml_str(&text, &origin, &base, &Fs, overrides)
     }
@@ -409,11 +412,8 @@ impl DeployConfig {
         let mut dbc = None;
         if let Some(spec) = can.as_ref().and_then(|c| c.dbc.clone()) {
             let path = base_dir.join(&spec);
-            match files.read(&path) {
-                Err(e) => issues.push(
-                    "can.dbc",
-                    format!("cannot read DBC file {}: {e}", path.display()),
-                ),
+            match files.read(&path, "DBC file") {
+                Err(e) => issues.push("can.dbc", e),
                 Ok(t) => match Codec::from_dbc_str(&t, &path.display().to_string()) {
                     Ok(_) => dbc = Some((path, t)),
                     Err(e) => issues.push("can.dbc", e),

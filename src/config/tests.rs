@@ -7,11 +7,17 @@ use std::collections::BTreeMap;
 pub(crate) struct MapFiles(pub BTreeMap<PathBuf, String>);
 
 impl FileSource for MapFiles {
-    fn read(&self, path: &Path) -> Result<String, String> {
-        self.0
-            .get(path)
-            .cloned()
-            .ok_or_else(|| "No such file or directory (os error 2)".to_string())
+    fn exists(&self, path: &Path) -> bool {
+        self.0.contains_key(path)
+    }
+
+    fn read(&self, path: &Path, what: &'static str) -> Result<String, String> {
+        self.0.get(path).cloned().ok_or_else(|| {
+            format!(
+                "cannot read {what} {}: No such file or directory (os error 2)",
+                path.display()
+            )
+        })
     }
 }
 

@@ -54,6 +54,9 @@ pub struct InProcLoop {
     /// Truth against the supervisor's reference (the re-planned one after a detour) of the
     /// cycle each tick reports, cycles 1..=N: as `benthic sim` has always measured.
     devs: Vec<Option<Deviation>>,
+    /// Smallest distance from the footprint to an obstacle's true boundary after every
+    /// substep; negative is a collision. `None` without obstacles.
+    min_clearance_m: Option<f64>,
 }
 
 /// The per-cycle figures of `benthic sim` (time series, compute times, clearance), kept when a
@@ -67,9 +70,6 @@ pub struct Book<'c> {
     pub ingest_s: Vec<f64>,
     pub iterations: Vec<f64>,
     ingest_acc_s: f64,
-    /// Smallest distance from the footprint to an obstacle's true boundary after every
-    /// substep; negative is a collision. `None` without obstacles.
-    pub min_clearance_m: Option<f64>,
     /// Ticks the book closes with (the last one only closes the books: its command would act
     /// after the run).
     last_tick: u64,
@@ -84,7 +84,6 @@ impl<'c> Book<'c> {
             ingest_s: Vec::with_capacity(cycles + 1),
             iterations: Vec::with_capacity(cycles + 1),
             ingest_acc_s: 0.0,
-            min_clearance_m: None,
             last_tick: cycles as u64,
         }
     }
@@ -104,6 +103,7 @@ pub struct InProcSummary {
     /// Cycles 1..=N compared (truth against the reference of the same cycle).
     pub cycles_compared: usize,
     pub tracking: TrackingMetrics,
+    pub min_clearance_m: Option<f64>,
 }
 
 impl InProcLoop {
@@ -127,7 +127,13 @@ impl InProcLoop {
             // Room for the start (pose acquisition) and the final stop.
             max_ticks: cycles * 2 + 200,
             devs: vec![None; cycles as usize + 1],
+            min_clearance_m: None,
         }
+    }
+
+    /// See the field: the smallest footprint clearance so far (`None` without obstacles).
+    pub fn min_clearance_m(&self) -> Option<f64> {
+        self.min_clearance_m
     }
 
     pub fn with_bus(mut self, bus: Bus) -> Self {
@@ -211,13 +217,11 @@ impl InProcLoop {
         for s in self.samples.drain(..) {
             self.core.on_input(&s);
         }
-        if let Some(b) = book.as_deref_mut() {
-            if let Some(t0) = t0 {
-                b.ingest_acc_s += b.clock.now().saturating_sub(t0).as_secs_f64();
-            }
-            if self.sim.plant_time() > before {
-                self.clearance(b);
-            }
+        if let (Some(b), Some(t0)) = (book.as_deref_mut(), t0) {
+            b.ingest_acc_s += b.clock.now().saturating_sub(t0).as_secs_f64();
+        }
+        if self.sim.plant_time() > before {
+            self.clearance();
         }
         if now >= self.next_tick {
             let t1 = book.as_ref().map(|b| b.clock.now());
@@ -272,7 +276,7 @@ impl InProcLoop {
         }
     }
 
-    fn clearance(&self, b: &mut Book<'_>) {
+    fn clearance(&mut self) {
         let s = &self.sim.mission().scenario;
         let p = self.sim.plant().state().pose;
         for o in &s.obstacles {
@@ -283,7 +287,7 @@ impl InProcLoop {
                 (o.centre_x_m, o.centre_y_m),
                 o.radius_m,
             );
-            b.min_clearance_m = Some(b.min_clearance_m.map_or(c, |m: f64| m.min(c)));
+            self.min_clearance_m = Some(self.min_clearance_m.map_or(c, |m: f64| m.min(c)));
         }
     }
 
@@ -342,6 +346,7 @@ impl InProcLoop {
             stop_reason: sup.stop_reason(),
             cycles_compared: self.deviations().len(),
             tracking: TrackingMetrics::from_deviations(&self.deviations()),
+            min_clearance_m: self.min_clearance_m,
         }
     }
 }

@@ -32,8 +32,12 @@ pub enum RecipeError {
         value: String,
         allowed: &'static str,
     },
-    #[error("qp_solver (--qp) {solver:?} with this scenario: {message}")]
-    QpSolver { solver: String, message: String },
+    #[error("{scenario}: qp_solver (--qp) {solver:?}: {message}")]
+    QpSolver {
+        scenario: String,
+        solver: String,
+        message: String,
+    },
     #[error("recipe is not valid JSON: {0}")]
     Json(String),
     #[error(
@@ -147,6 +151,7 @@ impl RunRecipe {
         if let Some(q) = self.qp_solver {
             s.mpc.qp_solver = q;
             s.mpc.validate().map_err(|e| RecipeError::QpSolver {
+                scenario: s.origin.clone(),
                 solver: format!("{q:?}").to_lowercase(),
                 message: e.to_string(),
             })?;

@@ -136,7 +136,7 @@ pub fn run_closed_loop(
         counters: sup.counters(),
         final_mode: book.records.last().map_or(Mode::Standby, |r| r.mode),
         iterations_median: crate::metrics::percentile_sorted(&iterations, 50.0),
-        min_clearance_m: book.min_clearance_m,
+        min_clearance_m: lp.min_clearance_m(),
         records: book.records,
     })
 }

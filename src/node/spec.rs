@@ -16,32 +16,38 @@ use thiserror::Error;
 /// The embedded calibration's name.
 pub const DEFAULT_CALIBRATION: &str = "paper-2024";
 
-/// Reads text files (the real file system, or a map in tests).
+/// Reads text files (the real file system, or a map in tests). An error message names `what`
+/// and the path, so that callers add only their context.
 pub trait FileSource {
-    fn read(&self, path: &Path) -> Result<String, String>;
+    fn read(&self, path: &Path, what: &'static str) -> Result<String, String>;
+    /// Whether anything (a file, a directory, a dangling link) is at `path`.
+    fn exists(&self, path: &Path) -> bool;
 }
 
 /// The real file system, with the config-size limit of `fsio`.
 pub struct Fs;
 
 impl FileSource for Fs {
-    fn read(&self, path: &Path) -> Result<String, String> {
-        crate::fsio::read_text(path, "file", crate::fsio::limit::CONFIG_BYTES)
+    fn read(&self, path: &Path, what: &'static str) -> Result<String, String> {
+        crate::fsio::read_text(path, what, crate::fsio::limit::CONFIG_BYTES)
             .map_err(|e| e.to_string())
+    }
+
+    fn exists(&self, path: &Path) -> bool {
+        std::fs::symlink_metadata(path).is_ok()
     }
 }
 
 #[derive(Debug, Error)]
 pub enum SpecError {
-    #[error(
-        "scenario {spec:?} is not a built-in ({builtins}) and cannot be read as a file: {message}"
-    )]
+    #[error("scenario {spec:?} is not a built-in ({builtins}): {message}")]
     ScenarioFile {
         spec: String,
         builtins: String,
         message: String,
     },
-    #[error("{scenario}: {key} = {name:?}: cannot read {path}: {message}")]
+    /// `message` (from the file source) names the path.
+    #[error("{scenario}: {key} = {name:?}: {message}")]
     Named {
         scenario: String,
         key: &'static str,
@@ -49,7 +55,8 @@ pub enum SpecError {
         path: PathBuf,
         message: String,
     },
-    #[error("cannot read calibration file {path}: {message}")]
+    /// `message` names the path.
+    #[error("{message}")]
     CalibrationFile { path: PathBuf, message: String },
     #[error(
         "calibration {name:?} is not known; allowed \"{DEFAULT_CALIBRATION}\" or a file's text"
@@ -91,6 +98,15 @@ pub fn is_builtin_scenario(spec: &str) -> bool {
     BUILTIN.iter().any(|(n, _)| *n == spec)
 }
 
+/// An embedded terrain grid a scenario may name by its bare file name (`case2-terrain.asc`)
+/// when no file of that name is beside it: a copy of a built-in scenario runs without its grid.
+/// A name with a directory part never means an embedded grid.
+fn embedded_terrain_named(name: &str) -> Option<&'static str> {
+    (Path::new(name).components().count() == 1)
+        .then(|| embedded_terrain(name))
+        .flatten()
+}
+
 /// The keys of a scenario that name files, and their values (a text that is not TOML names
 /// none: the scenario's own parse reports it).
 fn named_files(text: &str) -> Vec<(&'static str, String)> {
@@ -119,7 +135,7 @@ pub fn scenario_source(
     }
     let path = base_dir.join(spec);
     let text = files
-        .read(&path)
+        .read(&path, "scenario")
         .map_err(|message| SpecError::ScenarioFile {
             spec: spec.to_string(),
             builtins: builtin_names(),
@@ -130,11 +146,18 @@ pub fn scenario_source(
     let mut named = BTreeMap::new();
     for (key, name) in named_files(&text) {
         let p = dir.join(&name);
-        match files.read(&p) {
+        if key == "terrain" && !files.exists(&p) && embedded_terrain_named(&name).is_some() {
+            tracing::warn!(
+                scenario = %origin,
+                terrain = %name,
+                "no {name} beside the scenario: the embedded grid of that name is used"
+            );
+            continue;
+        }
+        match files.read(&p, key) {
             Ok(t) => {
                 named.insert(name, t);
             }
-            Err(_) if key == "terrain" && embedded_terrain(&name).is_some() => {}
             Err(message) => {
                 return Err(SpecError::Named {
                     scenario: origin,
@@ -163,12 +186,13 @@ pub fn calibration_source(
         return Ok(Source::Builtin(DEFAULT_CALIBRATION.to_string()));
     };
     let p = base_dir.join(p);
-    let text = files
-        .read(&p)
-        .map_err(|message| SpecError::CalibrationFile {
-            path: p.clone(),
-            message,
-        })?;
+    let text =
+        files
+            .read(&p, "calibration file")
+            .map_err(|message| SpecError::CalibrationFile {
+                path: p.clone(),
+                message,
+            })?;
     Ok(Source::Text {
         origin: p.display().to_string(),
         text,
@@ -220,7 +244,7 @@ impl Source {
                 files
                     .get(name)
                     .cloned()
-                    .or_else(|| embedded_terrain(name).map(str::to_string))
+                    .or_else(|| embedded_terrain_named(name).map(str::to_string))
                     .ok_or_else(|| {
                         "not read with the scenario (nor an embedded terrain file)".to_string()
                     })
@@ -275,11 +299,17 @@ mod tests {
     struct Map(BTreeMap<PathBuf, String>);
 
     impl FileSource for Map {
-        fn read(&self, path: &Path) -> Result<String, String> {
-            self.0
-                .get(path)
-                .cloned()
-                .ok_or_else(|| "No such file or directory".to_string())
+        fn exists(&self, path: &Path) -> bool {
+            self.0.contains_key(path)
+        }
+
+        fn read(&self, path: &Path, what: &'static str) -> Result<String, String> {
+            self.0.get(path).cloned().ok_or_else(|| {
+                format!(
+                    "cannot read {what} {}: No such file or directory",
+                    path.display()
+                )
+            })
         }
     }
 
@@ -359,11 +389,30 @@ mod tests {
             m.contains("terrain = \"nope.asc\"") && m.contains("/m/nope.asc"),
             "{m}"
         );
-        // An embedded terrain name not beside the scenario is the embedded file.
+        // An embedded terrain name with no file of that name beside the scenario is the
+        // embedded grid; with a directory part, or when a file is there but unreadable, never.
         let text = format!("terrain = \"case2-terrain.asc\"\n{}", case1_text());
         let files = Map(BTreeMap::from([(PathBuf::from("/m/a.toml"), text)]));
         let s = scenario_source("a.toml", Path::new("/m"), &files).expect("embedded");
         assert!(!s.scenario().expect("parses").obstacles.is_empty());
+        let text = format!("terrain = \"typo/case2-terrain.asc\"\n{}", case1_text());
+        let files = Map(BTreeMap::from([(PathBuf::from("/m/a.toml"), text)]));
+        assert!(scenario_source("a.toml", Path::new("/m"), &files).is_err());
+        struct Unreadable;
+        impl FileSource for Unreadable {
+            fn read(&self, path: &Path, what: &'static str) -> Result<String, String> {
+                if path == Path::new("/m/a.toml") {
+                    Ok(format!("terrain = \"case2-terrain.asc\"\n{}", BUILTIN[0].1))
+                } else {
+                    Err(format!("{what} {} is a directory", path.display()))
+                }
+            }
+            fn exists(&self, _: &Path) -> bool {
+                true
+            }
+        }
+        let e = scenario_source("a.toml", Path::new("/m"), &Unreadable).expect_err("a directory");
+        assert!(e.to_string().contains("is a directory"), "{e}");
     }
 
     #[test]

@@ -140,16 +140,16 @@ impl Observer for CandumpRecorder {
 impl Recorder for CandumpRecorder {
     fn finish(&mut self) -> Result<RecordSummary, RecordError> {
         if let Some(mut out) = self.out.take() {
-            out.flush().map_err(|source| RecordError::Io {
+            out.flush().map_err(|error| RecordError::Io {
                 path: self.path.clone(),
-                source,
+                error,
             })?;
             self.summary.bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len());
         }
         match &self.failure {
             Some(f) => Err(RecordError::Io {
                 path: self.path.clone(),
-                source: std::io::Error::other(f.clone()),
+                error: std::io::Error::other(f.clone()),
             }),
             None => Ok(self.summary.clone()),
         }

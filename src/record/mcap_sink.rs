@@ -390,9 +390,9 @@ impl Open {
 fn finish_open(mut o: Open, summary: &mut RecordSummary) -> Result<(), RecordError> {
     o.writer.finish().map_err(|e| mcap_err(&o.path, e))?;
     let mut inner = o.writer.into_inner();
-    std::io::Write::flush(&mut inner).map_err(|source| RecordError::Io {
+    std::io::Write::flush(&mut inner).map_err(|error| RecordError::Io {
         path: o.path.clone(),
-        source,
+        error,
     })?;
     summary.bytes += std::fs::metadata(&o.path).map_or(0, |m| m.len());
     Ok(())

@@ -24,11 +24,11 @@ use thiserror::Error;
 
 #[derive(Debug, Error)]
 pub enum RecordError {
-    #[error("{path}: {source}")]
+    /// The I/O error is in the message (not a `source`): printed once, by logs and the CLI.
+    #[error("recording {path}: {error}")]
     Io {
         path: PathBuf,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     #[error("{path}: MCAP: {message}")]
     Mcap { path: PathBuf, message: String },
@@ -64,7 +64,7 @@ pub(crate) fn create_output(
         } else {
             RecordError::Io {
                 path: path.to_path_buf(),
-                source,
+                error: source,
             }
         }
     })

@@ -233,3 +233,42 @@ fn sim_record_measures_what_sim_measures() {
         "{err}"
     );
 }
+
+#[test]
+fn options_a_command_would_ignore_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec = dir.path().join("r.mcap");
+    // --out is `sim`'s tables; a recording has every cycle.
+    let out = benthic()
+        .args(["sim", "--out"])
+        .arg(dir.path().join("o"))
+        .arg("--record")
+        .arg(&rec)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--out"), "{err}");
+    assert!(!rec.exists());
+    ok(benthic().args(["sim", "--record"]).arg(&rec).output().unwrap());
+    // An MCAP recording carries its recipe: the candump-only options are refused by name.
+    let out = benthic()
+        .arg("replay")
+        .arg(&rec)
+        .args(["--controller", "mpc", "--seed", "5", "--check"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--controller, --seed") && err.contains("recipe"),
+        "{err}"
+    );
+    // A recording that cannot be created says so once.
+    let out = benthic()
+        .args(["sim", "--record"])
+        .arg(dir.path().join("no/such/dir/x.mcap"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert_eq!(err.matches("No such file").count(), 1, "{err}");
+}
