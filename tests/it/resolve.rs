@@ -249,7 +249,11 @@ fn options_a_command_would_ignore_are_refused() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--out"), "{err}");
     assert!(!rec.exists());
-    ok(benthic().args(["sim", "--record"]).arg(&rec).output().unwrap());
+    ok(benthic()
+        .args(["sim", "--record"])
+        .arg(&rec)
+        .output()
+        .unwrap());
     // An MCAP recording carries its recipe: the candump-only options are refused by name.
     let out = benthic()
         .arg("replay")
