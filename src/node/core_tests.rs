@@ -3,9 +3,9 @@
 use super::*;
 use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
 use crate::correction::Calibration;
-use crate::node::clock::{Clock, ManualClock};
+use crate::node::inproc::InProcLoop;
+use crate::node::observe::NoObserver;
 use crate::node::mission::{Mission, StartMode};
-use crate::node::runner::SUBSTEP;
 use crate::node::vehicle::{VehicleConfig, VehicleSim};
 use crate::safety::SafetyConfig;
 use crate::scenario::Scenario;
@@ -14,12 +14,9 @@ use crate::wire::frame::{MotorSetpoint, SurfaceCommand};
 use crate::wire::values::ModeRequest;
 
 pub(super) struct Loop {
-    pub(super) core: RuntimeCore,
-    pub(super) sim: VehicleSim,
-    pub(super) clock: ManualClock,
-    pub(super) period: Duration,
-    pub(super) next_tick: Duration,
-    pub(super) to_core: Vec<RawFrame>,
+    /// The one closed loop over the frame codec (`node::inproc`), the vehicle waiting for the
+    /// first enabled setpoint as a separate process would.
+    pub(super) lp: InProcLoop,
     pub(super) sent: Vec<RawFrame>,
     /// The surface's signer (the core verifies with the same key).
     pub(super) signer: Signer,
@@ -51,13 +48,9 @@ pub(super) fn rig(period: Option<Duration>, safety: SafetyConfig) -> Loop {
         .with_command_auth(Verifier::new(ring, 0), 0x010);
     let launch = m.launch_setpoints(&cal, true);
     let codec = || Codec::embedded().expect("codec");
+    let sim = VehicleSim::new(codec(), m, launch, VehicleConfig::default()).expect("sim");
     Loop {
-        period: m.period(),
-        core: RuntimeCore::new(codec(), sup),
-        sim: VehicleSim::new(codec(), m, launch, VehicleConfig::default()).expect("sim"),
-        clock: ManualClock::default(),
-        next_tick: Duration::ZERO,
-        to_core: Vec::new(),
+        lp: InProcLoop::new(RuntimeCore::new(codec(), sup), sim),
         sent: Vec::new(),
         signer: Signer::new(surface_key(), 1),
     }
@@ -66,26 +59,33 @@ pub(super) fn rig(period: Option<Duration>, safety: SafetyConfig) -> Loop {
 impl Loop {
     /// Advances 10 ms: the vehicle integrates and sends, the core receives, and ticks when due.
     pub(super) fn step(&mut self) -> Option<Tick> {
-        let now = self.clock.now();
-        self.sim.advance(now, &mut self.to_core);
-        for f in self.to_core.drain(..) {
-            self.core.on_frame(&f, now);
-        }
-        let mut tick = None;
-        if now >= self.next_tick {
-            let t = self.core.tick(now);
-            let mut back = Vec::new();
-            self.sim.on_frame(&t.setpoint, now, &mut back);
-            if let Some(s) = t.status {
-                self.sim.on_frame(&s, now, &mut back);
-            }
-            self.to_core.extend(back);
+        let t = self.lp.step_tick(&mut NoObserver);
+        if let Some(t) = &t {
             self.sent.push(t.setpoint);
-            self.next_tick += self.period;
-            tick = Some(t);
         }
-        self.clock.advance(SUBSTEP);
-        tick
+        t
+    }
+
+    pub(super) fn now(&self) -> Duration {
+        self.lp.now()
+    }
+
+    pub(super) fn core(&self) -> &RuntimeCore {
+        self.lp.core()
+    }
+
+    pub(super) fn core_mut(&mut self) -> &mut RuntimeCore {
+        self.lp.core_mut()
+    }
+
+    pub(super) fn sim(&self) -> &VehicleSim {
+        self.lp.sim()
+    }
+
+    /// A frame another node sends, received by the core now (between two steps).
+    pub(super) fn receive(&mut self, f: &RawFrame) {
+        let now = self.lp.now();
+        self.lp.core_mut().on_frame(f, now);
     }
 
     pub(super) fn ticks(&mut self, n: usize) -> Vec<Tick> {
@@ -105,7 +105,8 @@ impl Loop {
 
     /// An authentic command frame, as `benthic command` sends it.
     fn command(&mut self, mode_request: ModeRequest, estop: bool, clear_estop: bool) -> RawFrame {
-        self.core
+        self.lp
+            .core()
             .codec()
             .sign_command(mode_request, estop, clear_estop, &mut self.signer)
             .expect("encodes")
@@ -117,21 +118,21 @@ fn case1_over_in_memory_frames_stays_in_the_corridor() {
     let mut l = rig(None, SafetyConfig::unattended());
     let ticks = l.ticks(110);
     assert_eq!(ticks.last().map(|t| t.out.mode), Some(Mode::Done));
-    let m = l.sim.tracking();
-    assert_eq!(l.sim.deviations().len(), 100, "cycles 1..=100 compared");
+    let m = l.sim().tracking();
+    assert_eq!(l.sim().deviations().len(), 100, "cycles 1..=100 compared");
     eprintln!("case1 via frames: max {:.3} rms {:.3}", m.max_m, m.rms_m);
     assert!(m.max_m <= 0.6, "max {}", m.max_m);
     // `benthic sim` gives max 0.36 m for MPC+KF with correction; the frame path differs only
     // by DBC resolution and sensor phase.
     assert!(m.max_m < 0.45 && m.rms_m < 0.3, "{m:?}");
-    assert_eq!(l.core.stats().rejected + l.core.stats().unknown_id, 0);
+    assert_eq!(l.core().stats().rejected + l.core().stats().unknown_id, 0);
 }
 
 #[test]
 fn every_tick_sends_a_crc_protected_setpoint_with_a_rolling_counter() {
     let mut l = rig(None, SafetyConfig::unattended());
     let ticks = l.ticks(20);
-    let codec = l.core.codec();
+    let codec = l.core().codec();
     let setpoint_id = codec
         .message(crate::wire::dbc::MessageKind::MotorSetpoint)
         .id;
@@ -154,59 +155,59 @@ fn unknown_ids_and_wrong_dlc_are_counted_and_ignored() {
     l.ticks(3);
     let unknown = RawFrame::new(0x7AB, &[1, 2, 3]).expect("valid");
     let wrong_dlc = RawFrame::new(0x100, &[0, 0, 0, 0, 0]).expect("valid");
-    let now = l.clock.now();
-    l.core.on_frame(&unknown, now);
-    l.core.on_frame(&wrong_dlc, now);
+    let now = l.now();
+    l.core_mut().on_frame(&unknown, now);
+    l.core_mut().on_frame(&wrong_dlc, now);
     let t = l.ticks(1).remove(0);
-    let st = l.core.stats();
+    let st = l.core().stats();
     assert_eq!((st.unknown_id, st.rejected), (1, 1));
-    assert_eq!(l.core.codec().stats().wrong_dlc, 1);
+    assert_eq!(l.core().codec().stats().wrong_dlc, 1);
     assert_eq!(t.out.mode, Mode::Tracking, "ignored, not acted on");
-    match l.core.codec().decode(&t.status.expect("status"), now) {
+    match l.core().codec().decode(&t.status.expect("status"), now) {
         Ok(Decoded::Status(s)) => assert!(s.faults.contains(FaultBits::FRAME_REJECTS)),
         other => panic!("{other:?}"),
     }
     let t = l.ticks(1).remove(0);
-    match l.core.codec().decode(&t.status.expect("status"), now) {
+    match l.core().codec().decode(&t.status.expect("status"), now) {
         Ok(Decoded::Status(s)) => assert!(!s.faults.contains(FaultBits::FRAME_REJECTS)),
         other => panic!("{other:?}"),
     }
     let foreign = l.sent[0];
-    l.core.on_frame(&foreign, now);
-    assert_eq!(l.core.stats().foreign_supervisor, 1);
+    l.core_mut().on_frame(&foreign, now);
+    assert_eq!(l.core().stats().foreign_supervisor, 1);
 }
 
 #[test]
 fn any_estop_frame_zeroes_the_next_setpoint_and_forged_or_replayed_commands_do_nothing() {
     let mut l = rig(Some(Duration::from_millis(100)), SafetyConfig::unattended());
     l.ticks(10);
-    let now = l.clock.now();
+    let now = l.now();
     let ok = l.command(ModeRequest::None, false, false);
-    l.core.on_frame(&ok, now);
+    l.core_mut().on_frame(&ok, now);
     let mut forged_hold = l.command(ModeRequest::Hold, false, false);
     forged_hold.data[6] ^= 0x01;
-    l.core.on_frame(&forged_hold, now);
+    l.core_mut().on_frame(&forged_hold, now);
     let t = l.ticks(1).remove(0);
     assert!(
         l.setpoint(&t.setpoint).enable,
         "Hold with a bad MAC ignored"
     );
-    match l.core.codec().decode(&t.status.expect("status"), now) {
+    match l.core().codec().decode(&t.status.expect("status"), now) {
         Ok(Decoded::Status(s)) => assert!(
             s.faults.contains(FaultBits::FRAME_REJECTS),
             "a refused command shows in the status"
         ),
         other => panic!("{other:?}"),
     }
-    l.core.on_frame(&ok, l.clock.now());
+    l.receive(&ok);
     let t = l.ticks(1).remove(0);
     assert!(l.setpoint(&t.setpoint).enable, "replayed frame ignored");
-    let c = l.core.supervisor().command_counters();
+    let c = l.core().supervisor().command_counters();
     assert_eq!((c.accepted, c.bad_mac, c.replayed), (1, 1, 1));
     // An EStop whose MAC does not verify still stops at the next tick.
     let mut estop = l.command(ModeRequest::None, true, false);
     estop.data[7] ^= 0x80;
-    l.core.on_frame(&estop, l.clock.now());
+    l.receive(&estop);
     let t = l.ticks(1).remove(0);
     let s = l.setpoint(&t.setpoint);
     assert_eq!((s.left_rad_s, s.right_rad_s, s.enable), (0.0, 0.0, false));
@@ -216,26 +217,26 @@ fn any_estop_frame_zeroes_the_next_setpoint_and_forged_or_replayed_commands_do_n
     }
     let mut forged_clear = l.command(ModeRequest::Track, false, true);
     forged_clear.data[4] ^= 0x10;
-    l.core.on_frame(&forged_clear, l.clock.now());
+    l.receive(&forged_clear);
     assert_eq!(l.ticks(1)[0].out.mode, Mode::Fault, "forged ClearEStop");
     let clear = l.command(ModeRequest::None, false, true);
-    l.core.on_frame(&clear, l.clock.now());
+    l.receive(&clear);
     assert_eq!(l.ticks(1)[0].out.mode, Mode::Standby);
     let track = l.command(ModeRequest::Track, false, false);
-    l.core.on_frame(&track, l.clock.now());
+    l.receive(&track);
     let t = l.ticks(1).remove(0);
     assert_eq!(t.out.mode, Mode::Tracking);
     assert!(l.setpoint(&t.setpoint).enable);
     // `cansend can0 010#10`: one byte, EStop set — undecodable (DLC 1), honoured all the same.
     let short = RawFrame::new(0x010, &[0x10]).expect("frame");
-    l.core.on_frame(&short, l.clock.now());
+    l.receive(&short);
     let t = l.ticks(1).remove(0);
     assert!(
         !l.setpoint(&t.setpoint).enable,
         "short EStop frame honoured"
     );
-    assert_eq!(l.core.codec().stats().wrong_dlc, 1);
-    let c = l.core.supervisor().command_counters();
+    assert_eq!(l.core().codec().stats().wrong_dlc, 1);
+    let c = l.core().supervisor().command_counters();
     assert_eq!((c.estops, c.estops_unauthenticated, c.bad_mac), (2, 2, 3));
 }
 
@@ -244,7 +245,7 @@ fn the_core_reports_the_newest_encoder_arrival_of_each_tick() {
     let mut l = rig(Some(Duration::from_millis(100)), SafetyConfig::unattended());
     let mut seen = 0;
     while seen < 5 {
-        let now = l.clock.now();
+        let now = l.now();
         if let Some(t) = l.step() {
             seen += 1;
             // 50 Hz encoders and a 10 Hz tick on one 10 ms grid: the newest arrived with the

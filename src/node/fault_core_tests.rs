@@ -5,8 +5,8 @@ use super::tests::{Loop, mission, rig};
 use super::*;
 use crate::correction::Calibration;
 use crate::inputs::Track;
-use crate::node::clock::Clock;
 use crate::node::inject::{FaultSpec, fail_windows};
+use crate::node::inproc::InProcLoop;
 use crate::node::vehicle::{VehicleConfig, VehicleSim};
 use crate::safety::{SafetyConfig, StopReason};
 use crate::supervisor::ControllerChoice;
@@ -50,8 +50,8 @@ fn faulty_on(m: crate::node::mission::Mission, vehicle: &[&str], run: &[&str]) -
         faults: parse(vehicle),
         ..VehicleConfig::default()
     };
-    l.core = RuntimeCore::new(Codec::embedded().expect("codec"), sup);
-    l.sim = VehicleSim::new(Codec::embedded().expect("codec"), m, launch, cfg).expect("sim");
+    let sim = VehicleSim::new(Codec::embedded().expect("codec"), m, launch, cfg).expect("sim");
+    l.lp = InProcLoop::new(RuntimeCore::new(Codec::embedded().expect("codec"), sup), sim);
     l
 }
 
@@ -64,15 +64,15 @@ fn zero(l: &Loop, t: &Tick) -> bool {
 fn clock_jumps_forward_stop_on_stale_sensors_and_backward_ones_are_held_and_counted() {
     let mut l = rig(Some(T), safety());
     l.ticks(30);
-    assert_eq!(l.core.mode(), Mode::Tracking);
+    assert_eq!(l.core().mode(), Mode::Tracking);
     // Backwards: a tick dated 5 s before the last one is held at the last tick's time.
-    let last = l.core.last_tick;
-    let t = l.core.tick(last.saturating_sub(Duration::from_secs(5)));
-    assert_eq!(l.core.stats().clock_backwards, 1);
+    let last = l.core().last_tick;
+    let t = l.core_mut().tick(last.saturating_sub(Duration::from_secs(5)));
+    assert_eq!(l.core().stats().clock_backwards, 1);
     assert_eq!(t.out.mode, Mode::Tracking);
     assert!(l.setpoint(&t.setpoint).enable);
     assert_eq!(
-        l.core.last_tick, last,
+        l.core().last_tick, last,
         "time never runs backwards in the core"
     );
     // A frame stamped an hour before the last tick (a wall-clock step under a kernel stamp)
@@ -90,22 +90,22 @@ fn clock_jumps_forward_stop_on_stale_sensors_and_backward_ones_are_held_and_coun
             Duration::ZERO,
         )
         .expect("a valid encoder frame encodes");
-    let before = l.core.stats().sensor_inputs;
-    l.core.on_frame(&f, Duration::ZERO);
+    let before = l.core().stats().sensor_inputs;
+    l.core_mut().on_frame(&f, Duration::ZERO);
     assert_eq!(
-        l.core.stats().sensor_inputs,
+        l.core().stats().sensor_inputs,
         before + 1,
         "the hour-old frame is accepted at the last tick's time, not rejected as too old"
     );
     assert_eq!(l.ticks(1)[0].out.mode, Mode::Tracking);
     // Forwards: the tick time jumps 2 s with no frame in between (a stall, or a clock step):
     // the sensors are 2 s old, a fast stop: zero within 2 ticks, then Fault.
-    let jump = l.core.last_tick + Duration::from_secs(2);
-    let a = l.core.tick(jump);
-    let b = l.core.tick(jump + T);
+    let jump = l.core().last_tick + Duration::from_secs(2);
+    let a = l.core_mut().tick(jump);
+    let b = l.core_mut().tick(jump + T);
     assert_eq!(a.out.stop_reason, Some(StopReason::EncoderTimeout));
     assert!(zero(&l, &b), "zero at the second tick after the jump");
-    assert_eq!(l.core.tick(jump + 2 * T).out.mode, Mode::Fault);
+    assert_eq!(l.core_mut().tick(jump + 2 * T).out.mode, Mode::Fault);
 }
 
 #[test]
@@ -138,7 +138,7 @@ fn non_finite_values_at_the_supervisor_input_boundary_are_rejected_and_counted()
     use crate::inputs::{SensorInput, Stamped};
     let mut l = rig(Some(T), safety());
     l.ticks(20);
-    let now = l.core.last_tick;
+    let now = l.core().last_tick;
     let bad = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY];
     let mut inputs = Vec::new();
     for x in bad {
@@ -179,15 +179,15 @@ fn non_finite_values_at_the_supervisor_input_boundary_are_rejected_and_counted()
         ]);
     }
     let n = inputs.len() as u64;
-    let before = l.core.supervisor().counters().rejected_invalid;
+    let before = l.core().supervisor().counters().rejected_invalid;
     for input in inputs {
-        l.core.supervisor_mut().ingest(&Stamped {
+        l.core_mut().supervisor_mut().ingest(&Stamped {
             received_at: now,
             input,
         });
     }
     let t = l.ticks(1).remove(0);
-    assert_eq!(l.core.supervisor().counters().rejected_invalid - before, n);
+    assert_eq!(l.core().supervisor().counters().rejected_invalid - before, n);
     assert_eq!(t.out.mode, Mode::Tracking);
     let s = l.setpoint(&t.setpoint);
     assert!(s.enable && s.left_rad_s.is_finite() && s.right_rad_s.is_finite());
@@ -199,13 +199,13 @@ fn forced_solver_failures_bridge_with_the_shifted_plan_then_ramp_to_a_fault() {
     // Two failing cycles: bridged, tracking goes on.
     let mut l = faulty(&[], &["solver-fail@2+0.2"]);
     l.ticks(60);
-    let c = l.core.supervisor().counters();
+    let c = l.core().supervisor().counters();
     assert_eq!((c.solver_fallbacks, c.solver_exhausted), (2, 0));
-    assert_eq!(l.core.mode(), Mode::Tracking);
+    assert_eq!(l.core().mode(), Mode::Tracking);
     // For good: K = 3 fallbacks, then exhausted, a ramp stop and Fault.
     let mut l = faulty(&[], &["solver-fail@2"]);
     let ticks = l.ticks(150);
-    let c = l.core.supervisor().counters();
+    let c = l.core().supervisor().counters();
     assert_eq!((c.solver_fallbacks, c.solver_exhausted), (3, 1));
     let first_fail = 20; // 2 s of cycles after the first driving tick (tick 0)
     let stop = ticks
@@ -219,7 +219,7 @@ fn forced_solver_failures_bridge_with_the_shifted_plan_then_ramp_to_a_fault() {
         .expect("fault");
     assert!(zero(&l, &ticks[rest]));
     assert_eq!(
-        l.core.supervisor().stop_reason(),
+        l.core().supervisor().stop_reason(),
         Some(StopReason::SolverExhausted)
     );
     eprintln!("solver failure: stop ramp {} ticks", rest - stop);
@@ -229,7 +229,7 @@ fn forced_solver_failures_bridge_with_the_shifted_plan_then_ramp_to_a_fault() {
 fn a_drive_that_ignores_its_setpoints_is_stopped_within_the_ack_timeout() {
     let mut l = faulty(&["drive-stall@3"], &[]);
     let ticks = l.ticks(80);
-    let c = l.core.supervisor().counters();
+    let c = l.core().supervisor().counters();
     assert_eq!(c.drive_unresponsive, 1);
     let stop = ticks
         .iter()
@@ -253,28 +253,28 @@ fn vehicle_faults_reach_the_supervisor_as_intended() {
     // USBL jumps are rejected by the gate and counted; a delayed USBL fix is still used.
     let mut l = faulty_on(usbl_mission(), &["usbl-jump@0=10"], &[]);
     l.ticks(400);
-    let (c, v) = (l.core.supervisor().counters(), l.sim.stats());
+    let (c, v) = (l.core().supervisor().counters(), l.sim().stats());
     assert!(v.fault_usbl_jumped >= 3, "{v:?}");
     assert_eq!(c.rejected_outlier, v.fault_usbl_jumped, "{c:?}");
     let mut l = faulty_on(usbl_mission(), &["fix-delay@0=3"], &[]);
     l.ticks(400);
-    let (c, v) = (l.core.supervisor().counters(), l.sim.stats());
+    let (c, v) = (l.core().supervisor().counters(), l.sim().stats());
     assert!(v.fault_fixes_delayed >= 3, "{v:?}");
     assert_eq!((c.rejected_too_old, c.rejected_outlier), (0, 0), "{c:?}");
-    assert!(l.sim.tracking().max_m < 0.6);
+    assert!(l.sim().tracking().max_m < 0.6);
     // A fix outage suppresses INS position and USBL; the attitude silence stops fast.
     let mut l = faulty(&["fix-outage@1+5"], &[]);
     l.ticks(100);
-    assert!(l.sim.stats().fault_frames_suppressed >= 5);
+    assert!(l.sim().stats().fault_frames_suppressed >= 5);
     assert_eq!(
-        l.core.mode(),
+        l.core().mode(),
         Mode::Tracking,
         "5 s < 30 s of dead reckoning"
     );
     let mut l = faulty(&["ins-silence@2"], &[]);
     l.ticks(60);
     assert_eq!(
-        l.core.supervisor().stop_reason(),
+        l.core().supervisor().stop_reason(),
         Some(StopReason::InsTimeout)
     );
 }

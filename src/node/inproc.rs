@@ -192,13 +192,26 @@ impl InProcLoop {
         self.injected.extend_from_slice(frames);
     }
 
+    pub fn core_mut(&mut self) -> &mut RuntimeCore {
+        &mut self.core
+    }
+
     /// One 10 ms step (see the module doc).
     pub fn step(&mut self, obs: &mut dyn Observer) {
         self.step_booked(obs, None);
     }
 
-    /// [`Self::step`], keeping `book`'s figures.
-    pub fn step_booked(&mut self, obs: &mut dyn Observer, mut book: Option<&mut Book<'_>>) {
+    /// [`Self::step`], returning the tick when one was due.
+    pub fn step_tick(&mut self, obs: &mut dyn Observer) -> Option<Tick> {
+        self.step_booked(obs, None)
+    }
+
+    /// [`Self::step`], keeping `book`'s figures; the tick when one was due.
+    pub fn step_booked(
+        &mut self,
+        obs: &mut dyn Observer,
+        mut book: Option<&mut Book<'_>>,
+    ) -> Option<Tick> {
         let now = self.now;
         let before = self.sim.plant_time();
         match self.bus {
@@ -223,6 +236,7 @@ impl InProcLoop {
         if self.sim.plant_time() > before {
             self.clearance();
         }
+        let mut ticked = None;
         if now >= self.next_tick {
             let t1 = book.as_ref().map(|b| b.clock.now());
             let t = self.core.tick(now);
@@ -261,8 +275,10 @@ impl InProcLoop {
             if t.out.mode == Mode::Done {
                 self.done_ticks += 1;
             }
+            ticked = Some(t);
         }
         self.now += SUBSTEP;
+        ticked
     }
 
     /// The deviation of the cycle `t` reports, once per cycle, while the truth model moves.

@@ -10,6 +10,8 @@ use benthic::calibrate::{InputKind, parse_log};
 use benthic::correction::Calibration;
 use benthic::inputs::{SensorInput, Track};
 use benthic::node::core::{RuntimeCore, Tick};
+use benthic::node::inproc::InProcLoop;
+use benthic::node::observe::NoObserver;
 use benthic::node::mission::{Mission, StartMode};
 use benthic::node::vehicle::{VehicleConfig, VehicleSim};
 use benthic::route::terrain::Terrain;
@@ -98,13 +100,10 @@ proptest! {
     }
 }
 
-/// A supervisor in Tracking on Case 1, fed by the vehicle node for `warm_s` seconds.
+/// A supervisor in Tracking on Case 1, fed by the vehicle node for `warm_s` seconds: the one
+/// closed loop over the frame codec (`node::inproc`), foreign frames injected into its steps.
 struct Rig {
-    core: RuntimeCore,
-    sim: VehicleSim,
-    now: Duration,
-    next_tick: Duration,
-    period: Duration,
+    lp: InProcLoop,
 }
 
 impl Rig {
@@ -129,19 +128,20 @@ impl Rig {
             .unwrap()
             .with_command_auth(benthic::auth::Verifier::new(ring, 0), 0x010);
         let launch = m.launch_setpoints(&cal, true);
+        let sim = VehicleSim::new(
+            Codec::embedded().unwrap(),
+            m,
+            launch,
+            VehicleConfig::default(),
+        )
+        .unwrap();
         Self {
-            period: m.period(),
-            core: RuntimeCore::new(Codec::embedded().unwrap(), sup),
-            sim: VehicleSim::new(
-                Codec::embedded().unwrap(),
-                m,
-                launch,
-                VehicleConfig::default(),
-            )
-            .unwrap(),
-            now: Duration::ZERO,
-            next_tick: Duration::ZERO,
+            lp: InProcLoop::new(RuntimeCore::new(Codec::embedded().unwrap(), sup), sim),
         }
+    }
+
+    fn core(&self) -> &RuntimeCore {
+        self.lp.core()
     }
 
     /// 10 ms of the closed loop; `extra` frames reach the core after the vehicle's.
@@ -151,27 +151,8 @@ impl Rig {
 
     /// [`Self::step`], with all the tick produced.
     fn step_tick(&mut self, extra: &[RawFrame]) -> Option<Tick> {
-        let mut out = Vec::new();
-        self.sim.advance(self.now, &mut out);
-        for f in out.iter().chain(extra) {
-            self.core.on_frame(f, self.now);
-        }
-        let mut sent = None;
-        if self.now >= self.next_tick {
-            let t = self.core.tick(self.now);
-            let mut back = Vec::new();
-            self.sim.on_frame(&t.setpoint, self.now, &mut back);
-            if let Some(s) = &t.status {
-                self.sim.on_frame(s, self.now, &mut back);
-            }
-            for f in &back {
-                self.core.on_frame(f, self.now);
-            }
-            self.next_tick += self.period;
-            sent = Some(t);
-        }
-        self.now += Duration::from_millis(10);
-        sent
+        self.lp.inject(extra);
+        self.lp.step_tick(&mut NoObserver)
     }
 }
 
@@ -323,18 +304,18 @@ proptest! {
         for _ in 0..100 {
             rig.step(&[]);
         }
-        prop_assert_eq!(rig.core.mode(), Mode::Tracking);
-        let limit = setpoint_limit(&rig.core);
-        let ticks_before = rig.core.stats().ticks;
+        prop_assert_eq!(rig.core().mode(), Mode::Tracking);
+        let limit = setpoint_limit(rig.core());
+        let ticks_before = rig.core().stats().ticks;
         let mut ticked = 0;
         for burst in &bursts {
             if let Some(t) = rig.step_tick(burst) {
                 ticked += 1;
-                check_tick(&rig.core, &t, limit)?;
+                check_tick(rig.core(), &t, limit)?;
             }
         }
         // One tick per period of the loop, whatever arrived.
-        prop_assert_eq!(rig.core.stats().ticks - ticks_before, ticked);
+        prop_assert_eq!(rig.core().stats().ticks - ticks_before, ticked);
         prop_assert_eq!(ticked, (bursts.len() as u64).div_ceil(10));
     }
 
@@ -351,7 +332,7 @@ proptest! {
             noisy.step(&[]);
         }
         let refused = |r: &Rig| {
-            r.core.stats().rejected + r.core.supervisor().command_counters().refused()
+            r.core().stats().rejected + r.core().supervisor().command_counters().refused()
         };
         let rejected = refused(&noisy);
         // the bursts, then one more tick period: commands are judged at the tick after them
@@ -370,7 +351,7 @@ proptest! {
         }
         let sent: usize = bursts.iter().map(Vec::len).sum();
         prop_assert_eq!(refused(&noisy) - rejected, 5 * sent as u64);
-        prop_assert_eq!(noisy.core.stats().encode_failures, 0);
+        prop_assert_eq!(noisy.core().stats().encode_failures, 0);
     }
 
     /// Frames with ids outside the contract never change what the supervisor does: the same
@@ -397,7 +378,7 @@ proptest! {
                 prop_assert_eq!(a, b);
             }
         }
-        prop_assert!(noisy.core.stats().unknown_id > 0 || bursts.iter().all(|b| b.is_empty()));
+        prop_assert!(noisy.core().stats().unknown_id > 0 || bursts.iter().all(|b| b.is_empty()));
     }
 }
 
