@@ -4,8 +4,8 @@ use super::*;
 use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
 use crate::correction::Calibration;
 use crate::node::inproc::InProcLoop;
-use crate::node::observe::NoObserver;
 use crate::node::mission::{Mission, StartMode};
+use crate::node::observe::NoObserver;
 use crate::node::vehicle::{VehicleConfig, VehicleSim};
 use crate::safety::SafetyConfig;
 use crate::scenario::Scenario;
@@ -97,7 +97,7 @@ impl Loop {
     }
 
     pub(super) fn setpoint(&self, f: &RawFrame) -> MotorSetpoint {
-        match self.core.codec().decode(f, Duration::ZERO) {
+        match self.core().codec().decode(f, Duration::ZERO) {
             Ok(Decoded::Setpoint(s)) => s,
             other => panic!("not a setpoint: {other:?}"),
         }

@@ -51,7 +51,10 @@ fn faulty_on(m: crate::node::mission::Mission, vehicle: &[&str], run: &[&str]) -
         ..VehicleConfig::default()
     };
     let sim = VehicleSim::new(Codec::embedded().expect("codec"), m, launch, cfg).expect("sim");
-    l.lp = InProcLoop::new(RuntimeCore::new(Codec::embedded().expect("codec"), sup), sim);
+    l.lp = InProcLoop::new(
+        RuntimeCore::new(Codec::embedded().expect("codec"), sup),
+        sim,
+    );
     l
 }
 
@@ -67,19 +70,22 @@ fn clock_jumps_forward_stop_on_stale_sensors_and_backward_ones_are_held_and_coun
     assert_eq!(l.core().mode(), Mode::Tracking);
     // Backwards: a tick dated 5 s before the last one is held at the last tick's time.
     let last = l.core().last_tick;
-    let t = l.core_mut().tick(last.saturating_sub(Duration::from_secs(5)));
+    let t = l
+        .core_mut()
+        .tick(last.saturating_sub(Duration::from_secs(5)));
     assert_eq!(l.core().stats().clock_backwards, 1);
     assert_eq!(t.out.mode, Mode::Tracking);
     assert!(l.setpoint(&t.setpoint).enable);
     assert_eq!(
-        l.core().last_tick, last,
+        l.core().last_tick,
+        last,
         "time never runs backwards in the core"
     );
     // A frame stamped an hour before the last tick (a wall-clock step under a kernel stamp)
     // is moved up to it: it can neither expire a watchdog nor rewind the estimator.
     l.ticks(5);
     let f = l
-        .core
+        .core()
         .codec()
         .encode_sensor(
             &crate::inputs::SensorInput::Encoder {
@@ -187,7 +193,10 @@ fn non_finite_values_at_the_supervisor_input_boundary_are_rejected_and_counted()
         });
     }
     let t = l.ticks(1).remove(0);
-    assert_eq!(l.core().supervisor().counters().rejected_invalid - before, n);
+    assert_eq!(
+        l.core().supervisor().counters().rejected_invalid - before,
+        n
+    );
     assert_eq!(t.out.mode, Mode::Tracking);
     let s = l.setpoint(&t.setpoint);
     assert!(s.enable && s.left_rad_s.is_finite() && s.right_rad_s.is_finite());

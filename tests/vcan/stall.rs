@@ -29,6 +29,11 @@ pub const ATTEMPTS: u32 = 3;
 /// whose other tenants take a third of the time (40 % seen on a shared CI machine, in hundreds of
 /// 10-500 ms stalls, none alone beyond a tolerance) is not a vehicle computer.
 const STOLEN_LIMIT: f64 = 0.20;
+/// Share of a window's time spent in recorded stalls (>= 10 ms each) before the machine is the
+/// suspect: healthy guests spend 0-0.3 % there; a soak at x16 that met 342 stalls totalling
+/// 9.2 s in 285 s (3.2 %: 146 s of its mission frozen, none alone beyond its 300 ms tolerance)
+/// lost 423 ticks to them and its mission with them.
+const STALLED_LIMIT: f64 = 0.02;
 
 /// One stall: when the watcher should have woken up, and how late it did.
 #[derive(Debug, Clone, Copy)]
@@ -126,6 +131,12 @@ impl Window {
             .unwrap_or_default()
     }
 
+    /// Share of the window's time spent in recorded stalls.
+    pub fn stalled(&self) -> f64 {
+        let total: Duration = self.stalls().iter().map(|s| s.late).sum();
+        total.as_secs_f64() / self.from.elapsed().as_secs_f64().max(1e-9)
+    }
+
     pub fn worst(&self) -> Duration {
         self.stalls()
             .iter()
@@ -172,8 +183,9 @@ fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
 
 /// Runs a timing-sensitive test body. `tolerance` is the longest machine stall (wall time) the
 /// body's assertions are built to absorb: a failure with no stall beyond it (and less than
-/// [`STOLEN_LIMIT`] of the time lost to late wake-ups) is benthic's and propagates at once; a
-/// failure during a longer stall, or on a machine losing more time than that, is the
+/// [`STOLEN_LIMIT`] of the time lost to late wake-ups, and less than [`STALLED_LIMIT`] of it in
+/// stalls) is benthic's and propagates at once; a failure during a longer stall, or on a
+/// machine losing more time than that, is the
 /// environment's: the body runs again, and after [`ATTEMPTS`] such failures the test fails as
 /// an environment error.
 pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
@@ -191,17 +203,24 @@ pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
                 );
                 return v;
             }
-            Err(p) if worst > tolerance || w.stolen() > STOLEN_LIMIT => {
+            Err(p)
+                if worst > tolerance
+                    || w.stolen() > STOLEN_LIMIT
+                    || w.stalled() > STALLED_LIMIT =>
+            {
                 let why = panic_text(&*p);
                 eprintln!(
                     "\n*** {name}: attempt {attempt} of {ATTEMPTS} failed while the machine \
-                     stalled {:.0} ms (tolerance {} ms) and lost {:.0} % of the time to late \
-                     wake-ups (limit {:.0} %): environment, not benthic; {}\n    \
+                     stalled {:.0} ms (tolerance {} ms), lost {:.0} % of the time to late \
+                     wake-ups (limit {:.0} %) and {:.1} % in stalls (limit {:.0} %): \
+                     environment, not benthic; {}\n    \
                      failure was: {why}\n",
                     worst.as_secs_f64() * 1e3,
                     tolerance.as_millis(),
                     w.stolen() * 100.0,
                     STOLEN_LIMIT * 100.0,
+                    w.stalled() * 100.0,
+                    STALLED_LIMIT * 100.0,
                     w.summary()
                 );
                 seen.push(format!(
