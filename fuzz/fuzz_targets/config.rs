@@ -13,12 +13,22 @@ use std::path::Path;
 struct Files;
 
 impl FileSource for Files {
-    fn read(&self, path: &Path) -> Result<String, String> {
+    fn read(&self, path: &Path, what: &'static str) -> Result<String, String> {
         match path.extension().and_then(|e| e.to_str()) {
             Some("toml") => Ok(include_str!("../../calibration/paper-2024.toml").to_string()),
             Some("csv") => Ok("x_m,y_m\n0,0\n10,0\n10,5\n".to_string()),
-            _ => Err("no such file".to_string()),
+            _ => Err(format!(
+                "cannot read {what} {}: no such file",
+                path.display()
+            )),
         }
+    }
+
+    fn exists(&self, path: &Path) -> bool {
+        matches!(
+            path.extension().and_then(|e| e.to_str()),
+            Some("toml" | "csv")
+        )
     }
 }
 

@@ -10,16 +10,16 @@
 
 use benthic::correction::Calibration;
 use benthic::inputs::Track;
-use benthic::wire::dbc::Codec;
-use benthic::wire::frame::{Decoded, FaultBits, RawFrame};
-use benthic::node::observe::Observer;
 use benthic::node::core::{RuntimeCore, Tick};
 use benthic::node::inproc::InProcLoop;
 use benthic::node::mission::{Mission, StartMode};
+use benthic::node::observe::Observer;
 use benthic::node::vehicle::{VehicleConfig, VehicleSim};
 use benthic::safety::{Mode, SafetyConfig, StopReason};
 use benthic::scenario::Scenario;
 use benthic::supervisor::{ControllerChoice, Supervisor};
+use benthic::wire::dbc::Codec;
+use benthic::wire::frame::{Decoded, FaultBits, RawFrame};
 use libfuzzer_sys::fuzz_target;
 use std::sync::OnceLock;
 use std::time::Duration;
