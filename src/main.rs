@@ -122,7 +122,8 @@ struct VehicleSimArgs {
     /// DURATION in s after the launch. KIND: encoder-silence, ins-silence, fix-outage (INS
     /// position and USBL silent), usbl-jump (=metres east, default 10), fix-delay (USBL fixes
     /// sent =VALUE s late, default 3: after newer INS fixes), drive-stall (the drive ignores its
-    /// setpoints). See docs/reliability.md.
+    /// setpoints), setpoint-loss (setpoints lost before the drive, whose watchdog stops the
+    /// wheels). See docs/reliability.md.
     #[arg(long = "fault", value_name = "SPEC")]
     faults: Vec<String>,
 }

@@ -3,7 +3,8 @@
 //! start and how to stop. No I/O, no clock: every time is passed in.
 //!
 //! Route clock: cycle 0 is the tick that first enters Tracking (in `benthic sim` the first tick);
-//! the clock pauses outside Tracking/Avoiding/Stopping, so a hold resumes where it stopped.
+//! the clock pauses outside Tracking/Avoiding/Stopping, so a hold resumes where it stopped, and
+//! the progress governor holds it while the vehicle lags behind (`supervisor/progress.rs`).
 
 use crate::control::mpc::LtvMpc;
 use crate::control::{
@@ -28,6 +29,7 @@ mod ack;
 mod choice;
 mod faults;
 mod ingest;
+pub mod progress;
 mod retune;
 mod watch;
 pub use choice::ControllerChoice;
@@ -125,9 +127,8 @@ pub struct Supervisor {
     odometry: BodyRates,
     u_prev: WheelSpeeds,
     modes: ModeMachine,
-    /// Route-clock origin: time of cycle 0, moved on resume so that the clock pauses.
-    start: Option<Duration>,
-    cycle: usize,
+    /// Route progress: the clock, paused outside driving and held by the progress governor.
+    clock: progress::RouteClock,
     counters: InputCounters,
     watch: Watchdogs,
     ack: ack::DriveAck,
@@ -198,8 +199,7 @@ impl Supervisor {
             odometry: BodyRates::default(),
             u_prev: initial_wheels,
             modes: ModeMachine::new(safety.start),
-            start: None,
-            cycle: 0,
+            clock: progress::RouteClock::default(),
             counters: InputCounters::default(),
             watch: Watchdogs::new(safety),
             ack: ack::DriveAck::new(safety),
@@ -315,7 +315,12 @@ impl Supervisor {
 
     /// Route cycle of the last tick.
     pub fn cycle(&self) -> usize {
-        self.cycle
+        self.clock.cycle()
+    }
+
+    /// What the progress governor held back so far (`supervisor/progress.rs`).
+    pub fn progress_stats(&self) -> progress::ProgressStats {
+        self.clock.stats()
     }
 
     pub fn stop_reason(&self) -> Option<StopReason> {
@@ -376,7 +381,7 @@ impl Supervisor {
         let (watch, newly_lost) = self.watch.check(now);
         if newly_lost {
             self.gate.link_lost();
-            self.link_hold_at = Some(hold_cycle(&self.segment_ends, self.cycle));
+            self.link_hold_at = Some(hold_cycle(&self.segment_ends, self.clock.cycle()));
         } else if !watch.link_lost {
             self.link_hold_at = None;
         }
@@ -399,21 +404,23 @@ impl Supervisor {
             ins_timeout: watch.ins_timeout,
             position_lost: watch.position_lost,
             drive_unresponsive,
-            link_hold_due: self.link_hold_at.is_some_and(|c| self.cycle >= c),
+            link_hold_due: self.link_hold_at.is_some_and(|c| self.clock.cycle() >= c),
             command,
             ..TickEvents::default()
         });
-        let period_s = self.cfg.period.as_secs_f64();
         if mode.is_driving() && !before.is_driving() {
-            // (Re)start the route clock where it stopped.
-            self.start = Some(now.saturating_sub(self.cfg.period.mul_f64(self.cycle as f64)));
+            self.clock.restart(now, self.cfg.period);
         }
-        if matches!(mode, Mode::Tracking | Mode::Avoiding | Mode::Stopping)
-            && let Some(start) = self.start
-        {
-            self.cycle = ((now.saturating_sub(start)).as_secs_f64() / period_s).round() as usize;
+        if matches!(mode, Mode::Tracking | Mode::Avoiding | Mode::Stopping) {
+            let (reference, lag) = (&self.reference, self.cfg.mpc.progress_hold_lag_m);
+            let (period, speed) = (self.cfg.period, self.odometry.speed_mps);
+            self.clock.advance(now, period, |k| {
+                let (a, b) = (reference.pose(k.saturating_sub(1)), reference.pose(k));
+                let planned_mps = a.distance_to(&b) / period.as_secs_f64();
+                progress::behind(pose.as_ref(), &b, lag, speed < 0.5 * planned_mps)
+            });
         }
-        let cycle = self.cycle;
+        let cycle = self.clock.cycle();
         let reference_pose = self.reference.pose(cycle);
         if let Some(p) = pose.filter(|p| p.is_finite()) {
             self.replan_tick(&p);

@@ -125,6 +125,11 @@ pub struct MpcConfig {
     /// K: consecutive solver failures bridged by the shifted previous plan before the
     /// controller reports `Exhausted` and decelerates.
     pub max_consecutive_failures: u32,
+    /// Progress governor (`supervisor/progress.rs`): the reference does not advance to a sample
+    /// the estimated pose is more than this far behind along the route, so a vehicle its drive
+    /// stopped, a stall or heavy slip is waited for, never asked to sprint back. Above the lag
+    /// of ordinary tracking (Case 1/2 stay below it); 0 = off, the clock alone (the paper).
+    pub progress_hold_lag_m: f64,
 }
 
 impl Default for MpcConfig {
@@ -146,6 +151,7 @@ impl Default for MpcConfig {
             dense_warm_start: WarmStart::PrimalDual,
             max_iter: 50,
             max_consecutive_failures: 3,
+            progress_hold_lag_m: 0.5,
         }
     }
 }
@@ -237,6 +243,15 @@ impl MpcConfig {
             10_000.0,
             "1..=10000",
         )?;
+        if self.progress_hold_lag_m != 0.0 {
+            range(
+                "mpc.progress_hold_lag_m",
+                self.progress_hold_lag_m,
+                0.01,
+                100.0,
+                "0 (off) or 0.01..=100 m",
+            )?;
+        }
         range(
             "mpc.max_consecutive_failures",
             self.max_consecutive_failures as f64,
@@ -382,6 +397,32 @@ mod tests {
             ..MpcConfig::default()
         };
         assert!(bad.validate().unwrap_err().to_string().contains("mpc.q[1]"));
+        // The progress governor: 0 is off, anything else a lag in 0.01..=100 m.
+        for (lag, ok) in [
+            (0.0, true),
+            (0.5, true),
+            (100.0, true),
+            (0.005, false),
+            (-0.5, false),
+            (f64::NAN, false),
+            (f64::INFINITY, false),
+        ] {
+            let c = MpcConfig {
+                progress_hold_lag_m: lag,
+                ..MpcConfig::default()
+            };
+            match c.validate() {
+                Ok(()) => assert!(ok, "{lag} accepted"),
+                Err(e) => {
+                    assert!(!ok, "{lag} refused: {e}");
+                    let e = e.to_string();
+                    assert!(
+                        e.contains("mpc.progress_hold_lag_m") && e.contains("0 (off)"),
+                        "{e}"
+                    );
+                }
+            }
+        }
         // The wall-clock budget is gone: a file that still sets it is told so by name.
         let e = toml::from_str::<MpcConfig>("time_limit_fraction = 0.5").unwrap_err();
         assert!(e.to_string().contains("time_limit_fraction"), "{e}");

@@ -1,6 +1,7 @@
 //! Faults at the core level, frame by frame on the manual (injected) clock: clock jumps,
 //! non-finite values at the supervisor's input boundary, forced solver failures, a drive that
-//! ignores its setpoints, and the vehicle-side injections (`--fault`) the vcan tests use.
+//! ignores its setpoints, the vehicle-side injections (`--fault`) the vcan tests use, and the
+//! progress governor waiting for a vehicle its drive stopped.
 use super::tests::{Loop, mission, rig};
 use super::*;
 use crate::correction::Calibration;
@@ -34,7 +35,16 @@ fn usbl_mission() -> crate::node::mission::Mission {
 }
 
 fn faulty_on(m: crate::node::mission::Mission, vehicle: &[&str], run: &[&str]) -> Loop {
-    let mut l = rig(Some(T), safety());
+    faulty_with(m, &safety(), vehicle, run)
+}
+
+fn faulty_with(
+    m: crate::node::mission::Mission,
+    safety: &SafetyConfig,
+    vehicle: &[&str],
+    run: &[&str],
+) -> Loop {
+    let mut l = rig(Some(T), safety.clone());
     let cal = Calibration::paper_2024();
     let parse = |v: &[&str]| -> Vec<FaultSpec> {
         v.iter()
@@ -42,7 +52,7 @@ fn faulty_on(m: crate::node::mission::Mission, vehicle: &[&str], run: &[&str]) -
             .collect()
     };
     let sup = m
-        .supervisor(ControllerChoice::MpcKf, true, &cal, &safety(), 1.0)
+        .supervisor(ControllerChoice::MpcKf, true, &cal, safety, 1.0)
         .expect("supervisor")
         .with_failing_controller(fail_windows(&parse(run), T));
     let launch = m.launch_setpoints(&cal, true);
@@ -286,4 +296,69 @@ fn vehicle_faults_reach_the_supervisor_as_intended() {
         l.core().supervisor().stop_reason(),
         Some(StopReason::InsTimeout)
     );
+}
+
+/// Case 1 (T = 1 s) with the setpoints lost for 8 s from t = 30 s: the drive's watchdog stops
+/// the vehicle 2.5 periods in and it stands for ~5.5 s (the ack time-out is set beyond the
+/// outage, as in the soak, so the supervisor keeps tracking). Returns the largest deviation
+/// over the cycles after the outage, the governor's held cycles and the final mode.
+fn case1_with_a_drive_side_stop(hold_lag_m: f64) -> (f64, u64, Mode) {
+    let mut s = crate::scenario::Scenario::builtin("case1").expect("builtin");
+    s.mpc.progress_hold_lag_m = hold_lag_m;
+    let m = crate::node::mission::Mission::new(s, None, crate::node::mission::StartMode::Flying)
+        .expect("mission");
+    let safety = SafetyConfig {
+        drive_ack_timeout_s: 20.0,
+        ..SafetyConfig::unattended()
+    };
+    let mut l = faulty_with(m, &safety, &["setpoint-loss@30+8"], &[]);
+    let mut last = Mode::Standby;
+    for _ in 0..130_000 {
+        if let Some(t) = l.step() {
+            last = t.out.mode;
+            if last == Mode::Done {
+                break;
+            }
+        }
+    }
+    assert!(
+        l.sim().stats().fault_setpoints_lost >= 7,
+        "{:?}",
+        l.sim().stats()
+    );
+    assert_eq!(
+        l.sim().stats().setpoint_timeouts,
+        1,
+        "the drive's watchdog stopped it"
+    );
+    // Cycles from 45 on: the vehicle is moving again (the launch is the plant's t = 0).
+    let after: f64 =
+        l.lp.deviations()
+            .iter()
+            .skip(44)
+            .map(|d| d.position_m)
+            .fold(0.0, f64::max);
+    let held = l.core().supervisor().progress_stats().held_cycles;
+    (after, held, last)
+}
+
+#[test]
+fn after_a_drive_side_stop_the_reference_waits_for_the_vehicle() {
+    let (off, held_off, mode_off) = case1_with_a_drive_side_stop(0.0);
+    let (on, held_on, mode_on) = case1_with_a_drive_side_stop(0.5);
+    eprintln!(
+        "drive-side stop of ~5.5 s in Case 1: deviation after it {off:.3} m with the clock alone, {on:.3} m with the progress governor ({held_on} cycles held)"
+    );
+    assert_eq!(held_off, 0);
+    assert_eq!((mode_off, mode_on), (Mode::Done, Mode::Done));
+    assert!(
+        off > 2.0,
+        "the clock alone runs away from the stopped vehicle: {off}"
+    );
+    assert!(
+        on <= 0.6,
+        "max deviation after resumption {on} m (bound 0.6 m)"
+    );
+    // ~5.5 s standing, plus what the acceleration from rest (max_wheel_accel) loses.
+    assert!((5..=15).contains(&held_on), "held {held_on} cycles");
 }

@@ -27,18 +27,22 @@ pub enum FaultKind {
     /// vehicle-sim: the drive stops following its setpoints (the wheels coast to zero while
     /// setpoints keep arriving): setpoints not acknowledged.
     DriveStall,
+    /// vehicle-sim: every setpoint frame is lost before it reaches the drive (a CAN outage on
+    /// the drive's side only); the drive's watchdog stops the wheels while the sensors go on.
+    SetpointLoss,
     /// run: every controller cycle fails (the real failure path: shifted plan, then stop).
     SolverFail,
 }
 
 impl FaultKind {
-    const ALL: [(FaultKind, &'static str); 7] = [
+    const ALL: [(FaultKind, &'static str); 8] = [
         (Self::EncoderSilence, "encoder-silence"),
         (Self::InsSilence, "ins-silence"),
         (Self::FixOutage, "fix-outage"),
         (Self::UsblJump, "usbl-jump"),
         (Self::FixDelay, "fix-delay"),
         (Self::DriveStall, "drive-stall"),
+        (Self::SetpointLoss, "setpoint-loss"),
         (Self::SolverFail, "solver-fail"),
     ];
 

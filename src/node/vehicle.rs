@@ -69,11 +69,13 @@ pub struct VehicleStats {
     pub usbl_fixes: u64,
     pub skipped_samples: u64,
     /// Fault injection: frames withheld (attitude, fixes), USBL fixes displaced or delayed,
-    /// substeps in which the drive ignored its setpoint.
+    /// substeps in which the drive ignored its setpoint, setpoints lost before the drive.
     pub fault_frames_suppressed: u64,
     pub fault_usbl_jumped: u64,
     pub fault_fixes_delayed: u64,
     pub fault_drive_stalled_substeps: u64,
+    /// Setpoints (frames or direct) dropped before the drive by `setpoint-loss`.
+    pub fault_setpoints_lost: u64,
 }
 
 pub struct VehicleSim {
@@ -501,6 +503,12 @@ impl VehicleSim {
         now: Duration,
         out: &mut Out<'_>,
     ) {
+        if self.t0.is_some()
+            && faults::active(&self.cfg.faults, FaultKind::SetpointLoss, self.local).is_some()
+        {
+            self.stats.fault_setpoints_lost += 1;
+            return;
+        }
         self.stats.setpoints_accepted += 1;
         self.last_setpoint_at = Some(now);
         self.timed_out = false;

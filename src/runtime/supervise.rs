@@ -92,6 +92,8 @@ pub struct RunSummary {
     pub codec: CodecCounts,
     pub commands: CommandCounters,
     pub inputs: InputCounters,
+    /// What the progress governor held back (`supervisor/progress.rs`).
+    pub progress: crate::supervisor::progress::ProgressStats,
     /// The pose filter's counters per measurement channel (`inputs` sums them); null before
     /// the filter started.
     pub estimator: Option<crate::estimate::FilterStats>,
@@ -213,6 +215,7 @@ pub async fn supervise_with<O: BusOpener>(
         codec: core.codec().stats().into(),
         commands: sup.command_counters(),
         inputs: sup.counters(),
+        progress: sup.progress_stats(),
         estimator: sup.filter_stats(),
         link: link.stats(),
         service: svc.summary(),

@@ -16,6 +16,18 @@ pub fn rss_kib(pid: u32) -> u64 {
         .unwrap_or_else(|| panic!("no VmRSS in /proc/{pid}/status"))
 }
 
+/// CPU time (user + system) the process has used so far, from `/proc/PID/stat` (clock ticks of
+/// USER_HZ = 100, what Linux reports on every architecture); `None` once it is gone.
+pub fn cpu_s(pid: u32) -> Option<f64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) may hold spaces: count from the closing parenthesis.
+    let rest = &s[s.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok());
+    // After ")": state is field 3, so utime (14) and stime (15) are at 11 and 12.
+    Some((ticks(11)? + ticks(12)?) as f64 / 100.0)
+}
+
 /// Writes one error frame (class bits of `linux/can/error.h`, 8 data bytes) onto `iface`.
 pub fn error_frame(iface: &str, class: u32, data: [u8; 8]) {
     let sock = CanSocket::open(iface).expect("error-frame socket");

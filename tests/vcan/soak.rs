@@ -1,5 +1,5 @@
 //! The soak (issue 9): a 1-hour lawnmower survey (tests/data/lawnmower-1h.toml, T = 1 s) at
-//! ×16 over vcan, recorded to MCAP, with periodic faults: encoder silence bursts and USBL 10 m
+//! ×10 over vcan, recorded to MCAP, with periodic faults: encoder silence bursts and USBL 10 m
 //! jumps from the vehicle (`--fault`), unknown-id flood bursts and interface bounces from the
 //! test. Asserts flat memory of `benthic run`, the deadline-miss rate and a complete MCAP.
 
@@ -8,15 +8,21 @@ use crate::inject::*;
 use crate::stall::{Window, timed};
 use std::time::{Duration, Instant};
 
-const K: f64 = 16.0;
+// ×10, not faster: at ×16 (a 62.5 ms wall period) host episodes that slowed the guest for tens
+// of seconds let ticks slip by whole periods (> 94 ms wall), the drive's watchdog stopped the
+// vehicle again and again, and 3 of 5 soaks in an hour ended in Fault while the sleeping stall
+// watcher saw little. At ×10 a tick may slip 150 ms before the drive notices. (The CPU the two
+// processes take is printed; it is mostly per-wake-up cost in the guest and shrinks under
+// pressure as wake-ups batch: 31 % of the wall time at ×16, 48 % at ×10.)
+const K: f64 = 10.0;
 const TICKS: u64 = 3589;
 
 #[test]
 fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
     // Decided first: a missing reader fails now, not after the hour of mission.
     let py = crate::python_env::python("soak MCAP python-reader check");
-    // A stall of 300 ms wall (4.8 s of mission) is what its 10 s timeouts can take on top of
-    // an interface bounce.
+    // A stall of 300 ms wall (3 s of mission) is well within what its 10 s timeouts take on
+    // top of an interface bounce.
     timed("soak", Duration::from_millis(300), || soak(py.as_deref()));
 }
 
@@ -24,15 +30,20 @@ fn soak(py: Option<&str>) {
     let vcan = Vcan::new("bvcan18");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/lawnmower-1h.toml");
     // No surface node: no link watchdog. Sensor and drive-ack timeouts 10 s of mission time
-    // (625 ms wall at x16): an interface bounce (50 ms down, then `ip` and a re-open back-off
-    // of at most 31 ms at x16, ~100-200 ms wall in all) and the guest's ordinary stalls stay
+    // (1 s wall at x10): an interface bounce (50 ms down, then `ip` and a re-open back-off
+    // of at most 50 ms at x10, ~100-200 ms wall in all) and the guest's ordinary stalls stay
     // below them; the 0.5 s encoder silences the vehicle injects must be ridden through.
     let safety = safety_file(
         "soak",
         "start = \"auto\"\nlink_timeout_s = 0.0\nencoder_timeout_s = 10.0\nins_timeout_s = 10.0\ndrive_ack_timeout_s = 10.0\n",
     );
     let machine = Window::start();
-    let mcap = std::env::temp_dir().join(format!("benthic-soak-{}.mcap", std::process::id()));
+    // BENTHIC_SOAK_KEEP_DIR (a directory the guest mounts read-write, BENTHIC_VCAN_RW) keeps the
+    // recording and both summaries of every attempt: a failed soak can be replayed and read.
+    // The run records to the guest's tmpfs all the same (a hostfs write in the tick would be
+    // part of what is measured); the copy is made after the run.
+    let keep = std::env::var_os("BENTHIC_SOAK_KEEP_DIR").map(std::path::PathBuf::from);
+    let mcap = std::env::temp_dir().join(format!("benthic-soak-{}.mcap", run_id()));
     let k = K.to_string();
     let mut v = args(&[
         "vehicle-sim",
@@ -78,20 +89,30 @@ fn soak(py: Option<&str>) {
     let pid = run.pid();
     let t0 = Instant::now();
     let wall_limit = Duration::from_secs_f64(TICKS as f64 / K + 60.0);
-    // Warm-up: 10 s wall (160 s of mission), then RSS samples every 5 s.
+    // Warm-up: 10 s wall (100 s of mission), then RSS samples every 5 s. The loop ends when
+    // `run` has exited (a zombie until `json` reaps it) or at the wall limit.
     let mut samples: Vec<(f64, u64)> = Vec::new();
+    let (mut cpu_run, mut cpu_vehicle) = (0.0f64, 0.0f64);
     let (mut floods, mut bounces) = (0u32, 0u32);
     let mut last_fault = Instant::now();
-    while std::fs::metadata(format!("/proc/{pid}/status")).is_ok() && t0.elapsed() < wall_limit {
+    let running = |pid: u32| {
+        std::fs::read_to_string(format!("/proc/{pid}/status"))
+            .is_ok_and(|s| !s.contains("State:\tZ"))
+    };
+    while running(pid) && t0.elapsed() < wall_limit {
         let el = t0.elapsed().as_secs_f64();
-        if el >= 10.0
-            && samples.last().is_none_or(|s| el - s.0 >= 5.0)
-            && let Ok(s) = std::fs::read_to_string(format!("/proc/{pid}/status"))
-            && !s.contains("State:\tZ")
-        {
+        if el >= 10.0 && samples.last().is_none_or(|s| el - s.0 >= 5.0) {
             samples.push((el, rss_kib(pid)));
         }
-        // Every 15 s wall (240 s of mission): alternately a 1 s flood at 10k frames/s and a
+        // The CPU both processes take of the one guest CPU: what is left for the host's own
+        // slowness before ticks start to slip.
+        if let Some(c) = cpu_s(pid) {
+            cpu_run = c;
+        }
+        if let Some(c) = cpu_s(vehicle.pid()) {
+            cpu_vehicle = c;
+        }
+        // Every 15 s wall (150 s of mission): alternately a 1 s flood at 10k frames/s and a
         // 50 ms interface bounce.
         if el >= 20.0 && last_fault.elapsed() >= Duration::from_secs(15) {
             last_fault = Instant::now();
@@ -112,6 +133,14 @@ fn soak(py: Option<&str>) {
     let wall_s = t0.elapsed().as_secs_f64();
     let r = run.json(Duration::from_secs(30));
     let vj = vehicle.json(Duration::from_secs(30));
+    if let Some(dir) = &keep
+        && let Some(name) = mcap.file_name()
+    {
+        let kept = dir.join(name);
+        let _ = std::fs::copy(&mcap, &kept);
+        let _ = std::fs::write(kept.with_extension("run.json"), r.to_string());
+        let _ = std::fs::write(kept.with_extension("vehicle.json"), vj.to_string());
+    }
     let ticks = r["ticks"].as_u64().expect("ticks");
     let d = &r["deadline"];
     let (over, missed) = (
@@ -122,10 +151,11 @@ fn soak(py: Option<&str>) {
     let (rss0, rss1) = (first.map_or(0, |s| s.1), last.map_or(0, |s| s.1));
     let rss_max = samples.iter().map(|s| s.1).max().unwrap_or(0);
     eprintln!(
-        "soak: {ticks} ticks ({:.0} s of mission) in {wall_s:.0} s wall at x{K}; final {} ({}); overruns {over}, missed {missed}; VmRSS after warm-up {rss0} KiB -> end {rss1} KiB (max {rss_max}, {} samples); {floods} flood bursts, {bounces} interface bounces, link downs {}, USBL outliers rejected {} (vehicle jumped {}), encoder frames withheld {}; cycles compared {}, true deviation max {:.3} m rms {:.3} m; tick->setpoint p99 {:.0} us; record {}",
+        "soak: {ticks} ticks ({:.0} s of mission) in {wall_s:.0} s wall at x{K}; final {} ({}); overruns {over}, missed {missed}; progress governor {}; VmRSS after warm-up {rss0} KiB -> end {rss1} KiB (max {rss_max}, {} samples); {floods} flood bursts, {bounces} interface bounces, link downs {}, USBL outliers rejected {} (vehicle jumped {}), encoder frames withheld {}; cycles compared {}, true deviation max {:.3} m rms {:.3} m; tick->setpoint p99 {:.0} us; record {}",
         r["clock_s"].as_f64().unwrap_or(f64::NAN),
         r["final_mode"],
         r["stop_reason"],
+        r["progress"],
         samples.len(),
         r["link"]["downs"],
         r["inputs"]["rejected_outlier"],
@@ -138,6 +168,11 @@ fn soak(py: Option<&str>) {
             .as_f64()
             .unwrap_or(f64::NAN),
         r["record"]
+    );
+    eprintln!(
+        "soak CPU: run {cpu_run:.1} s ({:.0} % of the wall time), vehicle-sim {cpu_vehicle:.1} s ({:.0} %)",
+        100.0 * cpu_run / wall_s,
+        100.0 * cpu_vehicle / wall_s
     );
     assert_eq!(r["final_mode"], "done", "{r}");
     assert_eq!(r["stop_reason"], "route_complete");
@@ -159,7 +194,7 @@ fn soak(py: Option<&str>) {
         "RSS {rss0} -> {rss1} KiB (bound +2 MiB after warm-up)"
     );
     // The guest's one emulated CPU runs both processes, the recorder and the injections at
-    // x16 (a 62.5 ms wall period, 50 ms deadline): a few ticks leave late, hardly any is
+    // x10 (a 100 ms wall period, 80 ms deadline): a few ticks leave late, hardly any is
     // skipped. Ticks the machine's own stalls skipped or delayed (the stall watcher's record)
     // are not benthic's; the rest are bounded.
     let period_wall = Duration::from_secs_f64(1.0 / K);
@@ -174,11 +209,11 @@ fn soak(py: Option<&str>) {
     );
     assert!(
         own_missed * 200 <= ticks,
-        "missed ticks {own_missed} of {ticks} not explained by machine stalls (bound 0.5 %)"
+        "missed ticks {own_missed} of {ticks} not explained by machine stalls (bound 0.5 %); run summary: {r}"
     );
     assert!(
         own_over * 20 <= ticks,
-        "overruns {own_over} of {ticks} not explained by machine stalls (bound 5 %)"
+        "overruns {own_over} of {ticks} not explained by machine stalls (bound 5 %); run summary: {r}"
     );
     // The MCAP: finished (summary), readable to the end, one tick message per tick.
     if let Some(py) = py {
@@ -204,4 +239,12 @@ fn soak(py: Option<&str>) {
         assert_eq!(n, Some(ticks), "one tick message per tick");
     }
     let _ = std::fs::remove_file(&mcap);
+}
+
+/// The guest's PIDs repeat from boot to boot: a kept recording is named by the wall time.
+fn run_id() -> String {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default();
+    format!("{}-{}", t.as_secs(), std::process::id())
 }
