@@ -141,6 +141,9 @@ pub enum StopReason {
     DriveUnresponsive,
     /// No valid surface command for `link_timeout_s`; the current segment was finished first.
     LinkLost,
+    /// The route made no progress for `no_progress_timeout_s` while tracking: the progress
+    /// governor held every sample (the vehicle stuck, its tracks spinning or stopped).
+    NoProgress,
     /// Operator `Hold` (or `Standby`) request while driving.
     Hold,
     /// Operator `Stop` request.
@@ -184,7 +187,7 @@ impl StopReason {
             Self::InsTimeout => FaultBits::INS_TIMEOUT,
             // The 12-bit Faults signal has no spare bit: reported as Internal, named in the log
             // and the run's JSON.
-            Self::DriveUnresponsive => FaultBits::INTERNAL,
+            Self::DriveUnresponsive | Self::NoProgress => FaultBits::INTERNAL,
             Self::PositionLost => FaultBits::POSITION_STALE,
             Self::LinkLost => FaultBits::COMMAND_TIMEOUT,
             Self::EStop => FaultBits::ESTOP,
@@ -241,6 +244,11 @@ pub struct SafetyConfig {
     pub drive_ack_tolerance_rad_s: f64,
     /// ... for this long means the drive is not following: fast stop, Fault. 0 = not watched.
     pub drive_ack_timeout_s: f64,
+    /// A route the progress governor has held at one sample this long while tracking (a vehicle
+    /// that does not get on: stuck, tracks spinning) is given up: ramp stop, Fault
+    /// (`no_progress`). 30 s is 30 m of planned travel at 1 m/s and far beyond any drive-side
+    /// stop the drive-ack watchdog lets pass. 0 = not watched.
+    pub no_progress_timeout_s: f64,
 }
 
 impl Default for SafetyConfig {
@@ -256,6 +264,7 @@ impl Default for SafetyConfig {
             fast_stop_ticks: 2,
             drive_ack_tolerance_rad_s: 2.0,
             drive_ack_timeout_s: 1.0,
+            no_progress_timeout_s: 30.0,
         }
     }
 }
@@ -343,6 +352,15 @@ impl SafetyConfig {
                 "0 (off) or 0.1..=60 s",
             )?;
         }
+        if self.no_progress_timeout_s != 0.0 {
+            check(
+                "safety.no_progress_timeout_s",
+                self.no_progress_timeout_s,
+                1.0,
+                3600.0,
+                "0 (off) or 1..=3600 s",
+            )?;
+        }
         Ok(())
     }
 }
@@ -375,6 +393,8 @@ pub struct TickEvents {
     pub drive_unresponsive: bool,
     /// The surface link is lost and the segment being driven is finished.
     pub link_hold_due: bool,
+    /// The route has not advanced for `no_progress_timeout_s` while tracking.
+    pub no_progress: bool,
     pub command: CommandEvents,
 }
 
@@ -502,6 +522,7 @@ impl ModeMachine {
                     .or(ev.route_blocked.then_some(StopReason::RouteBlocked))
                     .or(ev.solver_exhausted.then_some(StopReason::SolverExhausted))
                     .or(ev.position_lost.then_some(StopReason::PositionLost))
+                    .or(ev.no_progress.then_some(StopReason::NoProgress))
                     .or(match c.request {
                         Some(ModeRequest::Stop) => Some(StopReason::OperatorStop),
                         Some(ModeRequest::Hold | ModeRequest::Standby) => Some(StopReason::Hold),

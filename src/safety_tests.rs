@@ -154,6 +154,32 @@ fn a_blocked_route_is_a_ramp_stop_to_a_fault() {
 }
 
 #[test]
+fn a_route_without_progress_is_a_ramp_stop_to_a_fault_and_only_while_driving() {
+    let stuck = TickEvents {
+        no_progress: true,
+        ..ok()
+    };
+    let mut idle = ModeMachine::new(StartPolicy::Command);
+    assert_eq!(
+        idle.update(stuck),
+        Mode::Standby,
+        "not driving: nothing to stall"
+    );
+    let mut m = ModeMachine::default();
+    m.update(ok());
+    assert_eq!(m.update(stuck), Mode::Stopping);
+    assert_eq!(m.reason(), Some(StopReason::NoProgress));
+    assert_eq!(StopReason::NoProgress.kind(), StopKind::Ramp);
+    // The 12-bit Faults signal has no spare bit.
+    assert_eq!(StopReason::NoProgress.fault_bit(), FaultBits::INTERNAL);
+    assert_eq!(m.update(rest()), Mode::Fault);
+    assert_eq!(
+        serde_json::to_value(StopReason::NoProgress).unwrap(),
+        "no_progress"
+    );
+}
+
+#[test]
 fn sensor_loss_during_a_ramp_stop_escalates_to_a_fast_fault_stop() {
     let mut m = ModeMachine::default();
     m.update(ok());
@@ -371,6 +397,25 @@ fn drive_ack_timeout_is_off_at_zero_and_range_checked_otherwise() {
     for bad in [0.05, 61.0, -1.0, f64::NAN, f64::INFINITY] {
         let e = with(bad).validate().unwrap_err().to_string();
         assert!(e.contains("safety.drive_ack_timeout_s"), "{bad}: {e}");
+    }
+}
+
+#[test]
+fn no_progress_timeout_is_off_at_zero_and_range_checked_otherwise() {
+    let with = |no_progress_timeout_s| SafetyConfig {
+        no_progress_timeout_s,
+        ..SafetyConfig::default()
+    };
+    assert_eq!(SafetyConfig::default().no_progress_timeout_s, 30.0);
+    assert_eq!(with(0.0).validate(), Ok(()), "0 = not watched");
+    assert_eq!(with(1.0).validate(), Ok(()));
+    assert_eq!(with(3600.0).validate(), Ok(()));
+    for bad in [0.5, 3601.0, -1.0, f64::NAN, f64::INFINITY] {
+        let e = with(bad).validate().unwrap_err().to_string();
+        assert!(
+            e.contains("safety.no_progress_timeout_s") && e.contains("0 (off) or 1..=3600 s"),
+            "{bad}: {e}"
+        );
     }
 }
 

@@ -4,6 +4,7 @@
 use crate::control::{InputLimits, MpcConfig, NmpcConfig};
 use crate::estimate::EstimatorConfig;
 use crate::model::{Pose, VehicleParams};
+use crate::route::join::JoinConfig;
 use crate::route::obstacle::Obstacle;
 use crate::route::path::{Path, Reference, RouteError, Segment};
 use crate::route::replan::ReplanConfig;
@@ -129,6 +130,9 @@ struct RawScenario {
     max_slope_deg: Option<f64>,
     #[serde(default)]
     replan: Option<toml::Table>,
+    /// Joining the route from a start beside it (`route::join::JoinConfig`).
+    #[serde(default)]
+    join: Option<toml::Table>,
 }
 
 /// A validated scenario.
@@ -158,6 +162,7 @@ pub struct Scenario {
     /// The scenario's own `calibration = "…"` (resolved by `node::spec`).
     pub calibration_file: Option<String>,
     pub replan: ReplanConfig,
+    pub join: JoinConfig,
 }
 
 impl Scenario {
@@ -247,6 +252,9 @@ impl Scenario {
         replan
             .validate()
             .map_err(|e| section_err(origin, "replan", e))?;
+        let join: JoinConfig = section(origin, "join", raw.join)?;
+        join.validate()
+            .map_err(|e| section_err(origin, "join", e))?;
         let slope = TerrainConfig {
             max_slope_deg: raw.max_slope_deg.unwrap_or(10.0),
         };
@@ -273,6 +281,7 @@ impl Scenario {
             terrain_file: raw.terrain,
             calibration_file: raw.calibration,
             replan,
+            join,
             name: raw.name,
             description: raw.description,
             seed: raw.seed,

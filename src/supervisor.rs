@@ -30,6 +30,9 @@ mod choice;
 mod faults;
 mod ingest;
 pub mod progress;
+mod rejoin;
+pub use rejoin::JoinReport;
+mod query;
 mod retune;
 mod watch;
 pub use choice::ControllerChoice;
@@ -141,7 +144,13 @@ pub struct Supervisor {
     /// Per-tick decrement of a fast stop, fixed when it starts.
     fast_step: Option<WheelSpeeds>,
     fast_stop_ticks: u32,
+    /// `safety.no_progress_timeout_s`; `None` = not watched.
+    no_progress_timeout: Option<Duration>,
     replan: Option<OnlineReplan>,
+    /// Joining the route from a start beside it (`rejoin.rs`), what it did, and a refusal.
+    join: Option<rejoin::JoinSetup>,
+    joined: Option<rejoin::JoinReport>,
+    join_blocked: bool,
     /// The safety settings a reload may not change (see `service.rs`).
     safety_start: crate::safety::StartPolicy,
 }
@@ -152,6 +161,11 @@ struct OnlineReplan {
     speed_mps: f64,
     pad: usize,
     blocked: bool,
+}
+
+/// The no-progress watchdog's limit; `None` when it is off.
+fn no_progress_timeout(cfg: &SafetyConfig) -> Option<Duration> {
+    (cfg.no_progress_timeout_s > 0.0).then(|| Duration::from_secs_f64(cfg.no_progress_timeout_s))
 }
 
 /// A safety table the supervisor can run with at `period`.
@@ -209,7 +223,11 @@ impl Supervisor {
             link_hold_at: None,
             fast_step: None,
             fast_stop_ticks: safety.fast_stop_ticks,
+            no_progress_timeout: no_progress_timeout(safety),
             replan: None,
+            join: None,
+            joined: None,
+            join_blocked: false,
             safety_start: safety.start,
         })
     }
@@ -227,26 +245,20 @@ impl Supervisor {
         self
     }
 
-    /// Pose-filter covariance over (x, y, heading), row-major; `None` without a filter (raw
-    /// pass-through) or before it has a pose. For recordings.
-    pub fn estimate_covariance(&self) -> Option<[[f64; 3]; 3]> {
-        let p = self.filter.as_ref()?.covariance();
-        Some([
-            [p[(0, 0)], p[(0, 1)], p[(0, 2)]],
-            [p[(1, 0)], p[(1, 1)], p[(1, 2)]],
-            [p[(2, 0)], p[(2, 1)], p[(2, 2)]],
-        ])
-    }
-
-    /// Per-channel counters of the pose filter (heading, INS position, USBL); `None` before it
-    /// has started.
-    pub fn filter_stats(&self) -> Option<crate::estimate::FilterStats> {
-        self.filter.as_ref().map(|f| *f.stats())
-    }
-
-    /// The route being followed, when re-planning is on.
-    pub fn route(&self) -> Option<&crate::route::path::Path> {
-        self.replan.as_ref().map(|r| r.replanner.path())
+    /// Joins `route` at the first start when the vehicle starts beside it (`[join]` of the
+    /// scenario; `supervisor/rejoin.rs`), sampling the joined route at `speed_mps`.
+    pub fn with_join(
+        mut self,
+        cfg: crate::route::join::JoinConfig,
+        route: crate::route::path::Path,
+        speed_mps: f64,
+    ) -> Self {
+        self.join = Some(rejoin::JoinSetup {
+            cfg,
+            route,
+            speed_mps,
+        });
+        self
     }
 
     fn replan_tick(&mut self, pose: &Pose) {
@@ -286,11 +298,6 @@ impl Supervisor {
         self
     }
 
-    /// The command verifier (its freshness reference, for the state file).
-    pub fn command_verifier(&self) -> &crate::auth::Verifier {
-        self.gate.verifier()
-    }
-
     /// An EStop seen on a command frame the codec could not decode: honoured at the next tick.
     pub fn undecodable_estop(&mut self) {
         self.gate.undecodable_estop();
@@ -303,44 +310,6 @@ impl Supervisor {
         cycles.sort_unstable();
         self.segment_ends = cycles;
         self
-    }
-
-    pub fn command_counters(&self) -> CommandCounters {
-        self.gate.counters()
-    }
-
-    pub fn estop_latched(&self) -> bool {
-        self.modes.estop_latched()
-    }
-
-    /// Route cycle of the last tick.
-    pub fn cycle(&self) -> usize {
-        self.clock.cycle()
-    }
-
-    /// What the progress governor held back so far (`supervisor/progress.rs`).
-    pub fn progress_stats(&self) -> progress::ProgressStats {
-        self.clock.stats()
-    }
-
-    pub fn stop_reason(&self) -> Option<StopReason> {
-        self.modes.reason()
-    }
-
-    pub fn counters(&self) -> InputCounters {
-        self.counters
-    }
-
-    pub fn mode(&self) -> Mode {
-        self.modes.mode()
-    }
-
-    pub fn reference(&self) -> &Reference {
-        &self.reference
-    }
-
-    pub fn config(&self) -> &SupervisorConfig {
-        &self.cfg
     }
 
     /// Motor setpoint for a desired nominal wheel speed of one track.
@@ -409,6 +378,7 @@ impl Supervisor {
             ..TickEvents::default()
         });
         if mode.is_driving() && !before.is_driving() {
+            self.join_at_start(pose.as_ref());
             self.clock.restart(now, self.cfg.period);
         }
         if matches!(mode, Mode::Tracking | Mode::Avoiding | Mode::Stopping) {
@@ -428,9 +398,12 @@ impl Supervisor {
 
         // Phase 2: route end and the controller.
         let mut events = TickEvents {
-            route_blocked: self.replan.as_ref().is_some_and(|r| r.blocked),
+            route_blocked: self.join_blocked || self.replan.as_ref().is_some_and(|r| r.blocked),
             pose_available: pose.is_some(),
             route_complete: cycle >= self.reference.cycles(),
+            no_progress: self
+                .no_progress_timeout
+                .is_some_and(|t| self.clock.stalled_for(now) > t),
             ..TickEvents::default()
         };
         let control = match (mode.is_driving(), events.route_complete, pose) {

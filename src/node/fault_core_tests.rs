@@ -1,7 +1,7 @@
 //! Faults at the core level, frame by frame on the manual (injected) clock: clock jumps,
 //! non-finite values at the supervisor's input boundary, forced solver failures, a drive that
-//! ignores its setpoints, the vehicle-side injections (`--fault`) the vcan tests use, and the
-//! progress governor waiting for a vehicle its drive stopped.
+//! ignores its setpoints, the vehicle-side injections (`--fault`) the vcan tests use, the
+//! progress governor waiting for a vehicle its drive stopped, and a start beside the route.
 use super::tests::{Loop, mission, rig};
 use super::*;
 use crate::correction::Calibration;
@@ -298,29 +298,45 @@ fn vehicle_faults_reach_the_supervisor_as_intended() {
     );
 }
 
-/// Case 1 (T = 1 s) with the setpoints lost for 8 s from t = 30 s: the drive's watchdog stops
-/// the vehicle 2.5 periods in and it stands for ~5.5 s (the ack time-out is set beyond the
-/// outage, as in the soak, so the supervisor keeps tracking). Returns the largest deviation
-/// over the cycles after the outage, the governor's held cycles and the final mode.
-fn case1_with_a_drive_side_stop(hold_lag_m: f64) -> (f64, u64, Mode) {
+/// Case 1 (T = 1 s) with vehicle faults, run to Done or Fault (at most 1300 s of virtual time);
+/// the loop and the last tick's mode.
+fn case1_until_the_end(hold_lag_m: f64, safety: &SafetyConfig, vehicle: &[&str]) -> (Loop, Mode) {
     let mut s = crate::scenario::Scenario::builtin("case1").expect("builtin");
     s.mpc.progress_hold_lag_m = hold_lag_m;
     let m = crate::node::mission::Mission::new(s, None, crate::node::mission::StartMode::Flying)
         .expect("mission");
-    let safety = SafetyConfig {
-        drive_ack_timeout_s: 20.0,
-        ..SafetyConfig::unattended()
-    };
-    let mut l = faulty_with(m, &safety, &["setpoint-loss@30+8"], &[]);
+    until_the_end(m, safety, vehicle)
+}
+
+/// Runs `m` to Done or Fault (at most 1300 s of virtual time).
+fn until_the_end(
+    m: crate::node::mission::Mission,
+    safety: &SafetyConfig,
+    vehicle: &[&str],
+) -> (Loop, Mode) {
+    let mut l = faulty_with(m, safety, vehicle, &[]);
     let mut last = Mode::Standby;
     for _ in 0..130_000 {
         if let Some(t) = l.step() {
             last = t.out.mode;
-            if last == Mode::Done {
+            if matches!(last, Mode::Done | Mode::Fault) {
                 break;
             }
         }
     }
+    (l, last)
+}
+
+/// Case 1 with the setpoints lost for 8 s from t = 30 s: the drive's watchdog stops the vehicle
+/// 2.5 periods in and it stands for ~5.5 s (the ack time-out is set beyond the outage, as in
+/// the soak, so the supervisor keeps tracking). Returns the largest deviation over the cycles
+/// after the outage, the governor's held cycles and the final mode.
+fn case1_with_a_drive_side_stop(hold_lag_m: f64) -> (f64, u64, Mode) {
+    let safety = SafetyConfig {
+        drive_ack_timeout_s: 20.0,
+        ..SafetyConfig::unattended()
+    };
+    let (l, last) = case1_until_the_end(hold_lag_m, &safety, &["setpoint-loss@30+8"]);
     assert!(
         l.sim().stats().fault_setpoints_lost >= 7,
         "{:?}",
@@ -331,6 +347,9 @@ fn case1_with_a_drive_side_stop(hold_lag_m: f64) -> (f64, u64, Mode) {
         1,
         "the drive's watchdog stopped it"
     );
+    let resumed = l.sim().resumptions(30);
+    assert_eq!(resumed.len(), 1, "one resumption: {resumed:?}");
+    assert_eq!(resumed[0].compared, 30, "{resumed:?}");
     // Cycles from 45 on: the vehicle is moving again (the launch is the plant's t = 0).
     let after: f64 =
         l.lp.deviations()
@@ -361,4 +380,77 @@ fn after_a_drive_side_stop_the_reference_waits_for_the_vehicle() {
     );
     // ~5.5 s standing, plus what the acceleration from rest (max_wheel_accel) loses.
     assert!((5..=15).contains(&held_on), "held {held_on} cycles");
+}
+
+#[test]
+fn a_vehicle_that_never_gets_on_is_given_up_after_the_no_progress_timeout() {
+    // The drive never sees a setpoint again from t = 30 s and the ack watchdog is off: only the
+    // route's progress tells that the vehicle stands.
+    let safety = SafetyConfig {
+        drive_ack_timeout_s: 0.0,
+        no_progress_timeout_s: 10.0,
+        ..SafetyConfig::unattended()
+    };
+    let (l, mode) = case1_until_the_end(0.5, &safety, &["setpoint-loss@30"]);
+    assert_eq!(mode, Mode::Fault);
+    assert_eq!(
+        l.core().supervisor().stop_reason(),
+        Some(StopReason::NoProgress)
+    );
+    // Stopped at ~32.5 s (2.5 periods of the drive's watchdog); the route stands from the
+    // first sample it cannot reach, and 10 s later the supervisor gives up.
+    let cycle = l.core().supervisor().cycle();
+    let t = l.now().as_secs_f64();
+    eprintln!("no progress: gave up at t = {t:.1} s, cycle {cycle}");
+    assert!((30..=35).contains(&cycle), "cycle {cycle}");
+    assert!((40.0..=55.0).contains(&t), "t {t}");
+    // With the clock alone the route runs away from the standing vehicle: nothing watches
+    // progress, and it ends however the runaway reference ends it.
+    let (l, mode) = case1_until_the_end(0.0, &safety, &["setpoint-loss@30"]);
+    let reason = l.core().supervisor().stop_reason();
+    eprintln!(
+        "the clock alone: {mode:?} ({reason:?}) at t = {:.1} s",
+        l.now().as_secs_f64()
+    );
+    assert_ne!(reason, Some(StopReason::NoProgress));
+    assert_eq!(l.core().supervisor().progress_stats().held_cycles, 0);
+}
+
+#[test]
+fn case1_from_rest_beside_the_route_joins_it_then_tracks_within_the_corridor() {
+    // At rest 5 m to the left of the route's start, heading 90° off (north, away from it).
+    let mut s = crate::scenario::Scenario::builtin("case1").expect("builtin");
+    s.initial_offset = crate::model::Pose::new(0.0, 5.0, std::f64::consts::FRAC_PI_2);
+    let m = crate::node::mission::Mission::new(s, None, crate::node::mission::StartMode::Rest)
+        .expect("mission");
+    let (l, mode) = until_the_end(m, &SafetyConfig::unattended(), &[]);
+    assert_eq!(mode, Mode::Done);
+    let sup = l.core().supervisor();
+    assert_eq!(sup.stop_reason(), Some(StopReason::RouteComplete));
+    let j = sup.join_report().expect("joined");
+    assert!((j.offset_m - 5.0).abs() < 0.5, "{j:?}");
+    assert!((j.heading_err_rad.to_degrees() - 90.0).abs() < 5.0, "{j:?}");
+    let devs = l.lp.deviations();
+    // The loop compares the mission's cycles (100): a longer joined route is cut there.
+    assert!(
+        devs.len() >= sup.reference().cycles().min(99),
+        "every cycle compared: {}",
+        devs.len()
+    );
+    let max = |d: &[crate::metrics::Deviation]| d.iter().map(|d| d.position_m).fold(0.0, f64::max);
+    let (joining, after) = devs.split_at(j.joined_cycle.min(devs.len()));
+    let held = sup.progress_stats().held_cycles;
+    eprintln!(
+        "join from rest 5 m beside, 90 deg off: join path {:.1} m, meets the route {:.1} m along it, route proper from cycle {} ({} cycles held); max deviation {:.3} m while joining, {:.3} m after",
+        j.join_length_m,
+        j.joined_at_route_m,
+        j.joined_cycle + held as usize,
+        held,
+        max(joining),
+        max(after)
+    );
+    assert!(max(after) <= 0.6, "after the join: {}", max(after));
+    // From rest, sample 1 is v·T = 1 m ahead of the standing vehicle: that is the join's
+    // largest deviation (the governor holds the rest while the vehicle accelerates).
+    assert!(max(joining) <= 1.1, "while joining: {}", max(joining));
 }

@@ -176,7 +176,8 @@ impl Mission {
             self.initial_wheels(),
             safety,
         )?
-        .with_segment_ends(self.segment_ends.clone());
+        .with_segment_ends(self.segment_ends.clone())
+        .with_join(s.join, s.path.clone(), s.speed_mps);
         if !s.obstacles.is_empty() {
             // As `benthic sim`: obstacles are re-planned around online.
             let replanner = Replanner::new(s.path.clone(), s.obstacles.clone(), s.replan)

@@ -78,6 +78,16 @@ pub struct VehicleStats {
     pub fault_setpoints_lost: u64,
 }
 
+/// The drive's resumption after a watchdog stop, and the tracking that followed it.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Resumption {
+    /// The last status cycle before the setpoint that resumed it.
+    pub cycle: usize,
+    /// Largest true deviation over the cycles after it (`compared` of them).
+    pub max_m: f64,
+    pub compared: usize,
+}
+
 pub struct VehicleSim {
     codec: Codec,
     mission: Mission,
@@ -97,6 +107,8 @@ pub struct VehicleSim {
     guard: CounterGuard,
     last_setpoint_at: Option<Duration>,
     timed_out: bool,
+    /// Status cycles at which the drive, stopped by its watchdog, got a setpoint again.
+    resumed_at: Vec<usize>,
     /// The drive's own e-stop latch: tracks stopped whatever the setpoints say.
     estop_latched: bool,
     devs: Vec<Option<Deviation>>,
@@ -171,6 +183,7 @@ impl VehicleSim {
             guard: CounterGuard::default(),
             last_setpoint_at: None,
             timed_out: false,
+            resumed_at: Vec::new(),
             estop_latched: false,
             devs: vec![None; n + 1],
             cycle_high: 0,
@@ -222,6 +235,27 @@ impl VehicleSim {
 
     pub fn tracking(&self) -> TrackingMetrics {
         TrackingMetrics::from_deviations(&self.deviations())
+    }
+
+    /// Every time the drive resumed after its watchdog had stopped it: the largest deviation
+    /// over the `window` cycles after (those compared so far).
+    pub fn resumptions(&self, window: usize) -> Vec<Resumption> {
+        self.resumed_at
+            .iter()
+            .map(|&cycle| {
+                let end = (cycle + 1 + window).min(self.devs.len());
+                let after = self.devs.get(cycle + 1..end).unwrap_or(&[]);
+                Resumption {
+                    cycle,
+                    max_m: after
+                        .iter()
+                        .flatten()
+                        .map(|d| d.position_m)
+                        .fold(0.0, f64::max),
+                    compared: after.iter().flatten().count(),
+                }
+            })
+            .collect()
     }
 
     fn origin(&self) -> Duration {
@@ -511,6 +545,10 @@ impl VehicleSim {
         }
         self.stats.setpoints_accepted += 1;
         self.last_setpoint_at = Some(now);
+        if self.timed_out {
+            self.resumed_at
+                .push(self.cycle_high + self.last_cycle16.map_or(0, usize::from));
+        }
         self.timed_out = false;
         if enable && self.t0.is_none() {
             self.advance_to(now, out);

@@ -100,6 +100,14 @@ impl Replanner {
         })
     }
 
+    /// Starts over on `path` (the route as joined from a start beside it): the same obstacles,
+    /// none taken yet.
+    pub fn restart_on(&mut self, path: Path) {
+        self.taken.iter_mut().for_each(|t| *t = false);
+        self.current = path.clone();
+        self.original = path;
+    }
+
     /// The route to follow now.
     pub fn path(&self) -> &Path {
         &self.current

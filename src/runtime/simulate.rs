@@ -39,6 +39,9 @@ pub struct VehicleSummary {
     pub cycles_compared: usize,
     /// Truth vs reference over those cycles (as `benthic sim`'s deviation figures).
     pub tracking: TrackingMetrics,
+    /// Each resumption of the drive after its own watchdog stopped it (a CAN outage), with the
+    /// largest deviation over the 30 cycles after it.
+    pub resumptions: Vec<crate::node::vehicle::Resumption>,
     pub launched_at_s: Option<f64>,
     pub final_status_mode: Option<&'static str>,
     pub vehicle: VehicleStats,
@@ -121,6 +124,7 @@ pub async fn simulate_recorded<O: BusOpener>(
         cycles: mission.scenario.cycles,
         cycles_compared: sim.deviations().len(),
         tracking: sim.tracking(),
+        resumptions: sim.resumptions(30),
         launched_at_s: sim.launched_at().map(|d| d.as_secs_f64()),
         final_status_mode: sim.last_status().map(StatusMode::dbc_name),
         vehicle: sim.stats(),

@@ -26,6 +26,8 @@ pub(crate) struct RouteClock {
     /// Cycles the governor withheld since `start`.
     held: u64,
     cycle: usize,
+    /// When the route last advanced a sample (or the clock last (re)started).
+    advanced_at: Option<Duration>,
     stats: ProgressStats,
 }
 
@@ -52,6 +54,14 @@ impl RouteClock {
     pub fn restart(&mut self, now: Duration, period: Duration) {
         self.start = Some(now.saturating_sub(period.mul_f64(self.cycle as f64)));
         self.held = 0;
+        self.advanced_at = Some(now);
+    }
+
+    /// How long the route has stood at its sample while the clock ran (zero before the first
+    /// start): the no-progress watchdog's measure.
+    pub fn stalled_for(&self, now: Duration) -> Duration {
+        self.advanced_at
+            .map_or(Duration::ZERO, |t| now.saturating_sub(t))
     }
 
     /// Advances towards the cycle the clock says is due, sample by sample, stopping before the
@@ -70,6 +80,9 @@ impl RouteClock {
         let mut k = self.cycle;
         while k < due && !behind(k + 1) {
             k += 1;
+        }
+        if k > self.cycle {
+            self.advanced_at = Some(now);
         }
         if k < due {
             let withheld = (due - k) as u64;
@@ -155,6 +168,25 @@ mod tests {
         assert_eq!(prev, 23);
         assert_eq!(c.stats().held_cycles, 7);
         assert_eq!(c.stats().held_ticks, 7);
+    }
+
+    #[test]
+    fn a_held_route_counts_its_standstill_and_an_advance_or_restart_ends_it() {
+        let mut c = RouteClock::default();
+        assert_eq!(c.stalled_for(at(50.0)), Duration::ZERO, "not started");
+        c.restart(at(0.0), T);
+        c.advance(at(3.0), T, |_| false);
+        assert_eq!(c.stalled_for(at(3.0)), Duration::ZERO);
+        for t in 4..=20 {
+            c.advance(at(t as f64), T, |_| true);
+        }
+        assert_eq!(c.cycle(), 3);
+        assert_eq!(c.stalled_for(at(20.0)), Duration::from_secs(17));
+        c.advance(at(21.0), T, |_| false);
+        assert_eq!(c.stalled_for(at(21.0)), Duration::ZERO);
+        c.advance(at(30.0), T, |_| true);
+        c.restart(at(40.0), T);
+        assert_eq!(c.stalled_for(at(41.0)), Duration::from_secs(1));
     }
 
     #[test]

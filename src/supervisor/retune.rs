@@ -68,6 +68,7 @@ impl Supervisor {
         self.watch.retune(&new_safety);
         self.gate.set_max_age(&new_safety);
         self.fast_stop_ticks = new_safety.fast_stop_ticks;
+        self.no_progress_timeout = super::no_progress_timeout(&new_safety);
         Ok(())
     }
 }

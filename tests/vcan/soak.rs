@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 // vehicle again and again, and 3 of 5 soaks in an hour ended in Fault while the sleeping stall
 // watcher saw little. At ×10 a tick may slip 150 ms before the drive notices. (The CPU the two
 // processes take is printed; it is mostly per-wake-up cost in the guest and shrinks under
-// pressure as wake-ups batch: 31 % of the wall time at ×16, 48 % at ×10.)
+// pressure as wake-ups batch: 31 % of the wall time at ×16, 19-48 % at ×10.)
 const K: f64 = 10.0;
 const TICKS: u64 = 3589;
 
@@ -168,6 +168,19 @@ fn soak(py: Option<&str>) {
             .as_f64()
             .unwrap_or(f64::NAN),
         r["record"]
+    );
+    let resumed: Vec<f64> = vj["resumptions"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|r| r["max_m"].as_f64()).collect())
+        .unwrap_or_default();
+    eprintln!(
+        "soak resumptions after the drive's watchdog stopped the vehicle: {}, true deviation over the 30 cycles after each: max {:.3} m (all: {:?})",
+        resumed.len(),
+        resumed.iter().copied().fold(0.0, f64::max),
+        resumed
+            .iter()
+            .map(|m| (m * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>()
     );
     eprintln!(
         "soak CPU: run {cpu_run:.1} s ({:.0} % of the wall time), vehicle-sim {cpu_vehicle:.1} s ({:.0} %)",
