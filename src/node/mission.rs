@@ -109,17 +109,7 @@ impl Mission {
         }
         let reference = scenario.reference()?;
         let step_m = scenario.speed_mps * scenario.period_s();
-        let mut s_m = 0.0;
-        let mut segment_ends: Vec<usize> = scenario
-            .path
-            .segments()
-            .iter()
-            .map(|seg| {
-                s_m += seg.length_m();
-                ((s_m / step_m).ceil() as usize).min(scenario.cycles)
-            })
-            .collect();
-        segment_ends.dedup();
+        let segment_ends = scenario.path.segment_end_cycles(step_m, scenario.cycles);
         Ok(Self {
             scenario,
             reference,

@@ -204,6 +204,17 @@ impl Path {
         self.segments[i].advance(self.knots[i], s - self.cumulative_m[i])
     }
 
+    /// The cycle at which each segment ends when the route is driven `step_m` per cycle
+    /// (ascending, capped at `cycles`, repeats merged; the last is the route's end).
+    pub fn segment_end_cycles(&self, step_m: f64, cycles: usize) -> Vec<usize> {
+        let mut ends: Vec<usize> = self.cumulative_m[1..]
+            .iter()
+            .map(|&s_m| ((s_m / step_m).ceil() as usize).min(cycles))
+            .collect();
+        ends.dedup();
+        ends
+    }
+
     /// Curvature at arc length `s`.
     pub fn curvature_at(&self, s: f64) -> f64 {
         if s >= self.length_m() || s < 0.0 {

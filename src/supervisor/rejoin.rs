@@ -79,18 +79,7 @@ impl Supervisor {
         match planned {
             Ok((j, reference)) => {
                 let joined_cycle = (j.join_length_m / step_m).ceil() as usize;
-                let mut s_m = 0.0;
-                let mut ends: Vec<usize> = j
-                    .path
-                    .segments()
-                    .iter()
-                    .map(|seg| {
-                        s_m += seg.length_m();
-                        ((s_m / step_m).ceil() as usize).min(reference.cycles())
-                    })
-                    .collect();
-                ends.dedup();
-                self.segment_ends = ends;
+                self.segment_ends = j.path.segment_end_cycles(step_m, reference.cycles());
                 if let Some(rp) = self.replan.as_mut() {
                     rp.replanner.restart_on(j.path.clone());
                 }
