@@ -65,15 +65,21 @@ pub enum ModeRequest {
     Hold = 3,
     /// Controlled stop that ends the mission.
     Stop = 4,
+    /// Continue the mission from its saved progress after a restart (elsewhere as `Track`).
+    Resume = 5,
+    /// Start the mission over from its first lane (from Standby or Done).
+    Restart = 6,
 }
 
 impl ModeRequest {
-    pub const ALL: [ModeRequest; 5] = [
+    pub const ALL: [ModeRequest; 7] = [
         Self::None,
         Self::Standby,
         Self::Track,
         Self::Hold,
         Self::Stop,
+        Self::Resume,
+        Self::Restart,
     ];
 
     /// Its name in the DBC value table.
@@ -84,6 +90,8 @@ impl ModeRequest {
             Self::Track => "Track",
             Self::Hold => "Hold",
             Self::Stop => "Stop",
+            Self::Resume => "Resume",
+            Self::Restart => "Restart",
         }
     }
 

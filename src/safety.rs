@@ -13,14 +13,15 @@
 //! command re-applies its request. An e-stop latches until a command with `ClearEStop` (and
 //! `EStop` released) arrives; if one tick carries both an assertion and a clear, the assertion
 //! wins. A latched fault is left only by an explicit `Standby` request, after which tracking needs
-//! a `Track` request (auto-start applies to the first start only).
+//! a `Track` request (auto-start applies to the first start only). After a restart with a saved
+//! mission, only `Resume` or `Restart` starts (`supervisor/resume.rs`); `Restart` also leaves Done.
 
 use crate::inputs::ModeRequest;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 /// Operating mode of the supervisor.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
     /// Not driving: waiting for a first pose and the start condition, or held after a hold stop.
@@ -120,7 +121,7 @@ impl std::ops::BitOrAssign for FaultBits {
 }
 
 /// Why the vehicle is stopping or stopped.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StopReason {
     RouteComplete,
@@ -407,6 +408,9 @@ pub struct ModeMachine {
     start: StartPolicy,
     /// Auto-start is spent once the supervisor has started (a later start needs `Track`).
     started: bool,
+    /// A mission saved before a restart awaits the surface's choice: only `Resume` or
+    /// `Restart` starts (never `Track`, never auto-start).
+    awaiting_choice: bool,
 }
 
 impl Default for ModeMachine {
@@ -423,7 +427,31 @@ impl ModeMachine {
             estop: false,
             start,
             started: false,
+            awaiting_choice: false,
         }
+    }
+
+    /// After a restart: a mission saved with the e-stop latched stays latched.
+    pub fn restore_estop(&mut self) {
+        self.estop = true;
+        self.reason = Some(StopReason::EStop);
+        self.mode = Mode::Fault;
+    }
+
+    /// After a restart: a mission saved as ended is `Done` (a `Restart` drives it again).
+    pub fn restore_done(&mut self, reason: StopReason) {
+        self.started = true;
+        self.reason = Some(reason);
+        self.mode = Mode::Done;
+    }
+
+    /// Whether a start needs `Resume` or `Restart` (a saved mission awaits the surface).
+    pub fn await_choice(&mut self, awaiting: bool) {
+        self.awaiting_choice = awaiting;
+    }
+
+    pub fn awaiting_choice(&self) -> bool {
+        self.awaiting_choice
     }
 
     pub fn mode(&self) -> Mode {
@@ -503,10 +531,19 @@ impl ModeMachine {
                     self.reason = None;
                 }
             }
-            Mode::Done => {}
+            Mode::Done => {
+                if c.request == Some(ModeRequest::Restart) {
+                    tracing::info!("mission restart requested: standby at the route's start");
+                    self.mode = Mode::Standby;
+                    self.reason = None;
+                }
+            }
             Mode::Standby => {
-                let start = c.request == Some(ModeRequest::Track)
-                    || (self.start == StartPolicy::Auto && !self.started);
+                let chosen = matches!(c.request, Some(ModeRequest::Resume | ModeRequest::Restart));
+                let start = chosen
+                    || (!self.awaiting_choice
+                        && (c.request == Some(ModeRequest::Track)
+                            || (self.start == StartPolicy::Auto && !self.started)));
                 if c.request == Some(ModeRequest::Stop) {
                     self.reason = Some(StopReason::OperatorStop);
                     self.mode = Mode::Done;

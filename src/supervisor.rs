@@ -6,10 +6,9 @@
 //! the clock pauses outside Tracking/Avoiding/Stopping, so a hold resumes where it stopped, and
 //! the progress governor holds it while the vehicle lags behind (`supervisor/progress.rs`).
 
-use crate::control::mpc::LtvMpc;
 use crate::control::{
-    ControlError, ControlOutput, Controller, Disturbance, InputLimits, MpcConfig, Nmpc, NmpcConfig,
-    NmpcRti, ReferenceWindow, SolveOutcome,
+    ControlError, ControlOutput, Controller, Disturbance, InputLimits, MpcConfig, NmpcConfig,
+    ReferenceWindow, SolveOutcome,
 };
 use crate::correction::{Calibration, CorrectionFlag};
 use crate::estimate::{DisturbanceEstimate, EstimateError, EstimatorConfig, PoseFilter};
@@ -33,9 +32,11 @@ pub mod progress;
 mod rejoin;
 pub use rejoin::JoinReport;
 mod query;
+pub mod resume;
 mod retune;
 mod watch;
 pub use choice::ControllerChoice;
+use choice::{build_controller, unreachable_window};
 pub use faults::FailWindow;
 pub use watch::{CommandCounters, StampedCommand};
 use watch::{CommandGate, Watchdogs, hold_cycle};
@@ -151,6 +152,8 @@ pub struct Supervisor {
     join: Option<rejoin::JoinSetup>,
     joined: Option<rejoin::JoinReport>,
     join_blocked: bool,
+    /// Mission progress for the state directory and the resume after a restart (`resume.rs`).
+    mission: Option<resume::MissionTrack>,
     /// The safety settings a reload may not change (see `service.rs`).
     safety_start: crate::safety::StartPolicy,
 }
@@ -228,6 +231,7 @@ impl Supervisor {
             join: None,
             joined: None,
             join_blocked: false,
+            mission: None,
             safety_start: safety.start,
         })
     }
@@ -268,6 +272,9 @@ impl Supervisor {
         match rp.replanner.update(pose) {
             ReplanOutcome::Unchanged => {}
             ReplanOutcome::Replanned { .. } => {
+                if let Some(m) = self.mission.as_mut() {
+                    m.count_detour();
+                }
                 match Reference::sample(
                     rp.replanner.path(),
                     &self.cfg.vehicle,
@@ -355,6 +362,13 @@ impl Supervisor {
             self.link_hold_at = None;
         }
         let estimate_invalid = pose.is_some_and(|p| !p.is_finite());
+        let ready = pose.is_some()
+            && watch.encoders_seen
+            && watch.attitude_seen
+            && !watch.encoder_timeout
+            && !watch.ins_timeout
+            && !watch.position_lost;
+        self.mission_gate(&mut command, pose.as_ref(), ready);
         let before = self.modes.mode();
         let drive_unresponsive = self
             .ack
@@ -362,12 +376,7 @@ impl Supervisor {
         self.counters.drive_unresponsive = self.ack.trips;
         // Phase 1: commands, watchdogs and the start condition.
         let mut mode = self.modes.update(TickEvents {
-            pose_available: pose.is_some()
-                && watch.encoders_seen
-                && watch.attitude_seen
-                && !watch.encoder_timeout
-                && !watch.ins_timeout
-                && !watch.position_lost,
+            pose_available: ready,
             estimate_invalid,
             encoder_timeout: watch.encoder_timeout,
             ins_timeout: watch.ins_timeout,
@@ -390,6 +399,7 @@ impl Supervisor {
                 progress::behind(pose.as_ref(), &b, lag, speed < 0.5 * planned_mps)
             });
         }
+        self.track_progress(pose.as_ref(), mode.is_driving());
         let cycle = self.clock.cycle();
         let reference_pose = self.reference.pose(cycle);
         if let Some(p) = pose.filter(|p| p.is_finite()) {
@@ -559,41 +569,6 @@ impl Supervisor {
     fn ramp_down(&self) -> WheelSpeeds {
         self.cfg.limits.decelerate(self.u_prev)
     }
-}
-
-/// The controller `cfg` asks for (also used to rebuild it with new weights on a reload).
-fn build_controller(cfg: &SupervisorConfig) -> Result<Box<dyn Controller + Send>, SupervisorError> {
-    Ok(match cfg.controller {
-        ControllerChoice::Nmpc => Box::new(Nmpc::new(
-            cfg.vehicle,
-            &cfg.mpc,
-            &cfg.nmpc,
-            cfg.limits,
-            cfg.period,
-        )?),
-        ControllerChoice::NmpcRti => Box::new(NmpcRti::new(
-            cfg.vehicle,
-            &cfg.mpc,
-            &cfg.nmpc,
-            cfg.limits,
-            cfg.period,
-        )?),
-        _ => Box::new(LtvMpc::new(cfg.vehicle, &cfg.mpc, cfg.limits, cfg.period)?),
-    })
-}
-
-/// The reference is padded past the route's end and tracking stops at the end, so a short window
-/// means a logic error; answer it like a solver failure instead of panicking.
-fn unreachable_window(mpc: &mut dyn Controller, pose: &Pose, u_prev: WheelSpeeds) -> ControlOutput {
-    tracing::error!("reference window shorter than the horizon");
-    mpc.step(
-        pose,
-        u_prev,
-        &ReferenceWindow {
-            poses: &[],
-            inputs: &[],
-        },
-    )
 }
 
 #[cfg(test)]

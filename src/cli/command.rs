@@ -24,6 +24,11 @@ pub enum Action {
     Stop,
     /// ModeRequest Standby.
     Standby,
+    /// ModeRequest Resume: continue a mission from the progress saved before the supervisor
+    /// restarted (elsewhere as Track).
+    Resume,
+    /// ModeRequest Restart: the mission over from its first lane (from Standby or Done).
+    Restart,
     /// EStop asserted (honoured by the supervisor even unauthenticated).
     Estop,
     /// ClearEStop: release a latched emergency stop.
@@ -39,6 +44,8 @@ impl Action {
             Self::Hold => (ModeRequest::Hold, false, false),
             Self::Stop => (ModeRequest::Stop, false, false),
             Self::Standby => (ModeRequest::Standby, false, false),
+            Self::Resume => (ModeRequest::Resume, false, false),
+            Self::Restart => (ModeRequest::Restart, false, false),
             Self::Estop => (ModeRequest::None, true, false),
             Self::ClearEstop => (ModeRequest::None, false, true),
             Self::Keepalive => (ModeRequest::None, false, false),

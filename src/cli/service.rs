@@ -12,7 +12,7 @@ use benthic::runtime::service::Service;
 use benthic::runtime::supervise::RunConfig;
 use benthic::runtime::{RunOptions, run_supervisor_with};
 use benthic::supervisor::ControllerChoice;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
 pub struct CheckConfigArgs {
@@ -155,6 +155,13 @@ pub fn run_on_can(args: RunArgs) -> Result<()> {
     recipe.command_auth = auth
         .as_ref()
         .map(|a| benthic::node::recipe::RecipeAuth::of(&a.verifier));
+    let mission_state = benthic::runtime::mission_keeper::MissionKeeper::open(
+        Path::new(&cfg.security.state_dir),
+        &cfg.mission.route_id(&cfg.calibration),
+    );
+    recipe.mission = mission_state
+        .as_ref()
+        .map(|(_, saved)| benthic::node::recipe::RecipeMission::of(saved.as_ref()));
     let mut tee = record_cli::recorders(
         &a.record,
         args.candump
@@ -176,6 +183,7 @@ pub fn run_on_can(args: RunArgs) -> Result<()> {
             run,
             faults: fault_specs(&args.faults, true)?,
             command_auth: auth,
+            mission_state,
         },
         codec,
         service,

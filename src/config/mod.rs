@@ -556,6 +556,7 @@ impl DeployConfig {
             time_scale,
             qp_solver: None,
             command_auth: None,
+            mission: None,
         }
     }
 

@@ -177,6 +177,19 @@ impl Mission {
         Ok(sup)
     }
 
+    /// The mission's identity for its saved progress (`supervisor::resume::route_id`): route,
+    /// speed, period, the terrain's obstacles and the correction.
+    pub fn route_id(&self, calibration: &Calibration) -> String {
+        let s = &self.scenario;
+        crate::supervisor::resume::route_id(
+            &s.path,
+            s.speed_mps,
+            s.period,
+            &s.obstacles,
+            calibration,
+        )
+    }
+
     /// Motor setpoints (after correction) the vehicle is launched with in a flying start.
     pub fn launch_setpoints(&self, calibration: &Calibration, correction: bool) -> WheelSpeeds {
         let u = self.initial_wheels();

@@ -11,6 +11,7 @@ pub use crate::node::spec::{DEFAULT_CALIBRATION, Source};
 use crate::safety::SafetyConfig;
 use crate::scenario::Scenario;
 use crate::supervisor::ControllerChoice;
+use crate::supervisor::resume::{MissionSnapshot, SavedMission};
 use crate::wire::dbc::Codec;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
@@ -100,6 +101,48 @@ pub struct RunRecipe {
     /// command path was authenticated.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command_auth: Option<RecipeAuth>,
+    /// The run kept its mission's progress, starting from what its state directory held
+    /// (`None`: it kept none, as `sim` and recordings from before missions survived restarts).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mission: Option<RecipeMission>,
+}
+
+/// What the state directory held for the recorded run's mission at its start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecipeMission {
+    /// The saved progress (none: a new mission).
+    pub saved: Option<MissionSnapshot>,
+    /// Why a state file for this mission could not be used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub unusable: Option<String>,
+}
+
+impl RecipeMission {
+    pub fn of(saved: Option<&SavedMission>) -> Self {
+        match saved {
+            Some(SavedMission::Snapshot(s)) => Self {
+                saved: Some(s.clone()),
+                unusable: None,
+            },
+            Some(SavedMission::Unusable(why)) => Self {
+                saved: None,
+                unusable: Some(why.clone()),
+            },
+            None => Self {
+                saved: None,
+                unusable: None,
+            },
+        }
+    }
+
+    pub fn saved(&self) -> Option<SavedMission> {
+        match (&self.saved, &self.unusable) {
+            (_, Some(why)) => Some(SavedMission::Unusable(why.clone())),
+            (Some(s), None) => Some(SavedMission::Snapshot(s.clone())),
+            (None, None) => None,
+        }
+    }
 }
 
 impl RunRecipe {
@@ -117,6 +160,7 @@ impl RunRecipe {
             time_scale: 1.0,
             qp_solver: None,
             command_auth: None,
+            mission: None,
         }
     }
 
@@ -177,13 +221,23 @@ impl RunRecipe {
     /// ids, from the same freshness.
     pub fn core_with(&self, keys: Option<KeyRing>) -> Result<RuntimeCore, RecipeError> {
         let m = self.mission()?;
+        let calibration = self.calibration()?;
         let mut sup = m.supervisor(
             self.controller,
             self.correction,
-            &self.calibration()?,
+            &calibration,
             &self.safety,
             self.time_scale,
         )?;
+        if let Some(rm) = &self.mission {
+            let s = &m.scenario;
+            sup = sup.with_mission(
+                m.route_id(&calibration),
+                s.path.clone(),
+                s.speed_mps,
+                rm.saved(),
+            );
+        }
         let codec = Codec::embedded()?;
         if let Some(a) = self.command_auth {
             let Some(mut ring) = keys else {

@@ -226,32 +226,39 @@ fn csc_segments(s1: f64, t: f64, p: f64, s2: f64, q: f64, r: f64) -> Vec<Segment
 /// Arc length of the route point nearest to `pose` (sampled every `step_m`, then refined
 /// between the neighbouring samples) and its distance.
 pub fn nearest_point(route: &Path, pose: &Pose, step_m: f64) -> (f64, f64) {
+    nearest_point_in(route, pose, 0.0, route.length_m(), step_m)
+}
+
+/// [`nearest_point`] among the route points from arc length `lo` to `hi` (clamped to the route).
+pub fn nearest_point_in(route: &Path, pose: &Pose, lo: f64, hi: f64, step_m: f64) -> (f64, f64) {
     let total = route.length_m();
-    let n = (total / step_m).ceil().max(1.0) as usize;
+    let lo = lo.clamp(0.0, total);
+    let hi = hi.clamp(lo, total);
+    let n = ((hi - lo) / step_m).ceil().max(1.0) as usize;
     let dist = |s: f64| {
         let p = route.pose_at(s);
         (p.x_m - pose.x_m).hypot(p.y_m - pose.y_m)
     };
-    let (mut best_s, mut best_d) = (0.0, dist(0.0));
+    let (mut best_s, mut best_d) = (lo, dist(lo));
     for i in 1..=n {
-        let s = (i as f64 * step_m).min(total);
+        let s = (lo + i as f64 * step_m).min(hi);
         let d = dist(s);
         if d < best_d {
             (best_s, best_d) = (s, d);
         }
     }
     // Golden-section refinement on the bracketing interval.
-    let (mut lo, mut hi) = ((best_s - step_m).max(0.0), (best_s + step_m).min(total));
+    let (mut a, mut b) = ((best_s - step_m).max(lo), (best_s + step_m).min(hi));
     let g = 0.5 * (5f64.sqrt() - 1.0);
     for _ in 0..40 {
-        let (x1, x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+        let (x1, x2) = (b - g * (b - a), a + g * (b - a));
         if dist(x1) < dist(x2) {
-            hi = x2;
+            b = x2;
         } else {
-            lo = x1;
+            a = x1;
         }
     }
-    let s = 0.5 * (lo + hi);
+    let s = 0.5 * (a + b);
     let d = dist(s);
     if d < best_d { (s, d) } else { (best_s, best_d) }
 }

@@ -206,6 +206,11 @@ impl Path {
 
     /// The cycle at which each segment ends when the route is driven `step_m` per cycle
     /// (ascending, capped at `cycles`, repeats merged; the last is the route's end).
+    /// Arc length at the end of each segment (ascending; the last is the route's length).
+    pub fn segment_ends_m(&self) -> &[f64] {
+        &self.cumulative_m[1..]
+    }
+
     pub fn segment_end_cycles(&self, step_m: f64, cycles: usize) -> Vec<usize> {
         let mut ends: Vec<usize> = self.cumulative_m[1..]
             .iter()
@@ -248,6 +253,48 @@ impl Reference {
         cycles: usize,
         pad: usize,
     ) -> Result<Self, RouteError> {
+        Self::sample_profile(path, vehicle, speed_mps, period_s, cycles, pad, None)
+    }
+
+    /// As [`Self::sample`] for a vehicle at rest: the speed ramps up from zero at `accel_mps2`
+    /// to `speed_mps` (s_k = a·t²/2 until then), so that the reference asks for no more than
+    /// the vehicle can do while it gets going, in a turn as well as on a straight.
+    pub fn sample_from_rest(
+        path: &Path,
+        vehicle: &VehicleParams,
+        speed_mps: f64,
+        period_s: f64,
+        cycles: usize,
+        pad: usize,
+        accel_mps2: f64,
+    ) -> Result<Self, RouteError> {
+        if !(accel_mps2.is_finite() && accel_mps2 > 0.0) {
+            return Err(RouteError::BadReference {
+                field: "accel_mps2",
+                value: accel_mps2,
+                allowed: "> 0",
+            });
+        }
+        Self::sample_profile(
+            path,
+            vehicle,
+            speed_mps,
+            period_s,
+            cycles,
+            pad,
+            Some(accel_mps2),
+        )
+    }
+
+    fn sample_profile(
+        path: &Path,
+        vehicle: &VehicleParams,
+        speed_mps: f64,
+        period_s: f64,
+        cycles: usize,
+        pad: usize,
+        accel_mps2: Option<f64>,
+    ) -> Result<Self, RouteError> {
         if !(speed_mps.is_finite() && speed_mps > 0.0 && speed_mps <= vehicle.max_speed_mps) {
             return Err(RouteError::BadReference {
                 field: "speed_mps",
@@ -263,9 +310,18 @@ impl Reference {
             });
         }
         let n = cycles + pad + 1;
-        let pts: Vec<Pose> = (0..=n)
-            .map(|k| path.pose_at(speed_mps * period_s * k as f64))
-            .collect();
+        let arc = |k: usize| {
+            let t = period_s * k as f64;
+            match accel_mps2 {
+                Some(a) if t * a < speed_mps => 0.5 * a * t * t,
+                Some(a) => {
+                    let ramp_s = speed_mps / a;
+                    0.5 * speed_mps * ramp_s + speed_mps * (t - ramp_s)
+                }
+                None => speed_mps * period_s * k as f64,
+            }
+        };
+        let pts: Vec<Pose> = (0..=n).map(|k| path.pose_at(arc(k))).collect();
         let mut poses = Vec::with_capacity(n);
         let mut prev_heading = path.start().heading_rad;
         for w in pts.windows(2) {

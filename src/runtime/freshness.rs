@@ -5,11 +5,9 @@
 //! thread of its own: an fsync can take tens of milliseconds on flash, a tick has a period.
 
 use crate::auth::{FreshnessState, KeyRing, StateError, Verifier, load_state, save_state};
+use crate::runtime::state_writer::{SharedCounts, StateWriter, WriteCounts};
 use serde::Serialize;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc;
 
 /// What `benthic run` needs to authenticate commands.
 #[derive(Debug, Clone)]
@@ -39,71 +37,11 @@ pub struct OpenedAuth {
     pub verifier: Verifier,
 }
 
-/// Writes the state file in order, newest state first-come: states queued while a write runs
-/// collapse into the newest one.
-#[derive(Debug)]
-struct Writer {
-    tx: Option<mpsc::Sender<FreshnessState>>,
-    thread: Option<std::thread::JoinHandle<()>>,
-}
-
-/// Writes done and failed, shared with the writer thread.
-#[derive(Debug, Default)]
-struct WriteCounts {
-    writes: AtomicU64,
-    errors: AtomicU64,
-}
+const WRITE_FAILED: &str =
+    "command freshness not persisted: after a restart, commands captured now could be replayed";
 
 fn write_state(path: &std::path::Path, s: &FreshnessState, counts: &WriteCounts) {
-    match save_state(path, s) {
-        Ok(()) => {
-            counts.writes.fetch_add(1, Ordering::Relaxed);
-        }
-        Err(e) => {
-            let n = counts.errors.fetch_add(1, Ordering::Relaxed) + 1;
-            if crate::ratelimit::power_of_two_due(n) {
-                tracing::error!(
-                    error = %e,
-                    failures = n,
-                    "command freshness not persisted: after a restart, commands captured now could be replayed"
-                );
-            }
-        }
-    }
-}
-
-impl Writer {
-    fn spawn(path: PathBuf, counts: Arc<WriteCounts>) -> std::io::Result<Self> {
-        let (tx, rx) = mpsc::channel::<FreshnessState>();
-        let thread = std::thread::Builder::new()
-            .name("benthic-freshness".into())
-            .spawn(move || {
-                while let Ok(mut s) = rx.recv() {
-                    while let Ok(newer) = rx.try_recv() {
-                        s = newer;
-                    }
-                    write_state(&path, &s, &counts);
-                }
-            })?;
-        Ok(Self {
-            tx: Some(tx),
-            thread: Some(thread),
-        })
-    }
-
-    /// Waits until everything sent is written; later sends are refused.
-    fn finish(&mut self) {
-        drop(self.tx.take());
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for Writer {
-    fn drop(&mut self) {
-        self.finish();
-    }
+    counts.record(save_state(path, s), WRITE_FAILED);
 }
 
 /// Keeps the state file ahead of the verifier.
@@ -112,10 +50,10 @@ pub struct FreshnessKeeper {
     path: PathBuf,
     state: FreshnessState,
     stats: FreshnessStats,
-    counts: Arc<WriteCounts>,
+    counts: SharedCounts,
     /// Started at the first write; `None` after [`Self::finish`] or if it could not start
     /// (then the tick writes itself).
-    writer: Option<Writer>,
+    writer: Option<StateWriter<FreshnessState>>,
     finished: bool,
 }
 
@@ -154,7 +92,7 @@ impl FreshnessKeeper {
                 path: auth.state_path,
                 state,
                 stats,
-                counts: Arc::default(),
+                counts: SharedCounts::default(),
                 writer: None,
                 finished: false,
             },
@@ -180,7 +118,10 @@ impl FreshnessKeeper {
         }
         self.stats.ceiling = self.state.ceiling;
         if self.writer.is_none() && !self.finished {
-            match Writer::spawn(self.path.clone(), self.counts.clone()) {
+            let (path, counts) = (self.path.clone(), self.counts.clone());
+            match StateWriter::spawn("benthic-freshness", move |s| {
+                write_state(&path, s, &counts);
+            }) {
                 Ok(w) => self.writer = Some(w),
                 Err(e) => {
                     tracing::error!(error = %e, "no freshness writer thread: the tick writes the state itself");
@@ -188,13 +129,12 @@ impl FreshnessKeeper {
                 }
             }
         }
-        let sent = self
-            .writer
-            .as_ref()
-            .and_then(|w| w.tx.as_ref())
-            .is_some_and(|tx| tx.send(self.state.clone()).is_ok());
-        if !sent {
-            write_state(&self.path, &self.state, &self.counts);
+        let unsent = match self.writer.as_ref() {
+            Some(w) => w.send(self.state.clone()).err(),
+            None => Some(self.state.clone()),
+        };
+        if let Some(s) = unsent {
+            write_state(&self.path, &s, &self.counts);
         }
     }
 
@@ -208,8 +148,8 @@ impl FreshnessKeeper {
 
     pub fn stats(&self) -> FreshnessStats {
         FreshnessStats {
-            writes: self.counts.writes.load(Ordering::Relaxed),
-            write_errors: self.counts.errors.load(Ordering::Relaxed),
+            writes: self.counts.writes(),
+            write_errors: self.counts.errors(),
             ..self.stats.clone()
         }
     }

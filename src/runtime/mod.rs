@@ -4,18 +4,20 @@
 //!
 //! Layout: `supervise` (the async loop around `node::core::RuntimeCore`), `simulate` (the
 //! async loop around `node::vehicle::VehicleSim`), `socket` + `link` (SocketCAN and the
-//! self-healing link), `wall_clock`, `service` (systemd), `freshness` (the command state
-//! file's writer thread), `replay_onto` (a log played onto an interface), `stats`. Only tokio,
+//! self-healing link), `wall_clock`, `service` (systemd), `freshness` and `mission_keeper`
+//! (the command and mission state files, written by `state_writer` threads), `replay_onto` (a log played onto an interface), `stats`. Only tokio,
 //! sockets, threads and the wall clock live here; the blocking entry points are what `main.rs`
 //! calls.
 
 pub mod freshness;
 pub mod histogram;
 pub mod link;
+pub mod mission_keeper;
 pub mod replay_onto;
 pub mod service;
 pub mod simulate;
 pub mod socket;
+pub mod state_writer;
 pub mod stats;
 pub mod supervise;
 pub mod wall_clock;
@@ -63,6 +65,12 @@ pub struct RunOptions {
     pub faults: Vec<crate::node::inject::FaultSpec>,
     /// The command verifier and its state file; `None`: only EStop is honoured.
     pub command_auth: Option<freshness::OpenedAuth>,
+    /// The keeper of the mission's progress (`mission-state.json` in the state directory) and
+    /// what the file held at the start; `None`: a restart starts the mission new.
+    pub mission_state: Option<(
+        mission_keeper::MissionKeeper,
+        Option<crate::supervisor::resume::SavedMission>,
+    )>,
 }
 
 /// Everything `benthic vehicle-sim` needs.
@@ -162,6 +170,15 @@ pub fn run_supervisor_with(
             );
             sup
         }
+    };
+    let sup = match opts.mission_state {
+        Some((keeper, saved)) => {
+            svc = svc.with_mission_keeper(keeper);
+            let s = &opts.mission.scenario;
+            let id = opts.mission.route_id(&opts.calibration);
+            sup.with_mission(id, s.path.clone(), s.speed_mps, saved)
+        }
+        None => sup,
     };
     let ids = contract_ids(&codec);
     let mut core = crate::node::core::RuntimeCore::new(codec, sup)

@@ -16,6 +16,7 @@ use crate::notify::{Lifecycle, NoNotifier, Notice, Notifier, SdNotifier};
 use crate::record::{Level, Recorder};
 use crate::runtime::freshness::{FreshnessKeeper, FreshnessStats};
 use crate::runtime::link::Link;
+use crate::runtime::mission_keeper::{MissionKeeper, MissionStateStats};
 use crate::runtime::socket::BusOpener;
 use crate::supervisor::StepOutput;
 use serde::Serialize;
@@ -81,6 +82,8 @@ pub struct ServiceSummary {
     pub tunables: Option<Tunables>,
     /// Command authentication: keys and the persisted freshness (None: no command key).
     pub command_auth: Option<FreshnessStats>,
+    /// The mission state file (None: not kept).
+    pub mission_state: Option<MissionStateStats>,
 }
 
 /// The hooks the control loop calls.
@@ -95,6 +98,7 @@ pub struct Service {
     started: Option<Instant>,
     buf: Vec<Notice>,
     freshness: Option<FreshnessKeeper>,
+    mission: Option<MissionKeeper>,
 }
 
 impl Default for Service {
@@ -121,7 +125,14 @@ impl Service {
             started: None,
             buf: Vec::with_capacity(4),
             freshness: None,
+            mission: None,
         }
+    }
+
+    /// Persists the mission's progress (`benthic run` with a state directory).
+    pub fn with_mission_keeper(mut self, keeper: MissionKeeper) -> Self {
+        self.mission = Some(keeper);
+        self
     }
 
     /// Persists the command freshness after every tick (`benthic run` with a command key).
@@ -213,9 +224,12 @@ impl Service {
     }
 
     /// After the tick's frames are on the bus: READY, WATCHDOG and STATUS as due.
-    pub(crate) fn after_tick(&mut self, core: &RuntimeCore, out: &StepOutput) {
+    pub(crate) fn after_tick(&mut self, now: Duration, core: &RuntimeCore, out: &StepOutput) {
         if let Some(k) = self.freshness.as_mut() {
             k.after_tick(core.supervisor().command_verifier());
+        }
+        if let Some(k) = self.mission.as_mut() {
+            k.after_tick(now, core.supervisor());
         }
         let wall = self.wall();
         let ready = core.supervisor().sensors_ready();
@@ -292,6 +306,9 @@ impl Service {
             k.after_tick(core.supervisor().command_verifier());
             k.finish();
         }
+        if let Some(k) = self.mission.as_mut() {
+            k.finish(now, core.supervisor());
+        }
         // An event, not a /can/tx frame: replay compares /can/tx with the ticks it re-runs, and
         // the shutdown frame is not a tick's output.
         let message = if outcome.reaches_bus() {
@@ -326,6 +343,7 @@ impl Service {
             reloads: self.stats,
             tunables: self.tunables.clone(),
             command_auth: self.freshness.as_ref().map(FreshnessKeeper::stats),
+            mission_state: self.mission.as_ref().map(MissionKeeper::stats),
         }
     }
 }

@@ -60,6 +60,9 @@ pub async fn simulate<O: BusOpener>(
     simulate_recorded(sim, link, clock, cfg, shutdown, &mut NoRecorder).await
 }
 
+/// The vehicle node's shortest wake-up interval (wall).
+const MIN_WAKE: Duration = Duration::from_millis(2);
+
 /// As [`simulate`], handing every frame (and the truth at 10 Hz) to `rec`.
 pub async fn simulate_recorded<O: BusOpener>(
     sim: &mut VehicleSim,
@@ -70,7 +73,10 @@ pub async fn simulate_recorded<O: BusOpener>(
     rec: &mut dyn Recorder,
 ) -> VehicleSummary {
     let mut substeps = 0u32;
-    let mut ticker = tokio::time::interval(clock.to_wall(SUBSTEP));
+    // At high time scales the 10 ms substep is under 2 ms of wall time: the plant still
+    // integrates every substep (`advance` catches up), but wakes no more often than every 2 ms,
+    // since each wake-up costs clock reads (system calls in the emulated test guest).
+    let mut ticker = tokio::time::interval(clock.to_wall(SUBSTEP).max(MIN_WAKE));
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut out = Vec::with_capacity(64);
     link.try_open();

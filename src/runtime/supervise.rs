@@ -15,7 +15,7 @@ use crate::runtime::link::{Link, LinkConfig, LinkEvent, LinkStats};
 use crate::runtime::service::{Service, ServiceSummary};
 use crate::runtime::socket::BusOpener;
 use crate::runtime::stats::{CodecCounts, DeadlineMonitor, DeadlineStats, Percentiles};
-use crate::runtime::wall_clock::ScaledClock;
+use crate::runtime::wall_clock::{KernelTimeMap, ScaledClock};
 use crate::safety::{Mode, StopReason};
 use crate::supervisor::{CommandCounters, InputCounters};
 use serde::Serialize;
@@ -94,12 +94,31 @@ pub struct RunSummary {
     pub inputs: InputCounters,
     /// What the progress governor held back (`supervisor/progress.rs`).
     pub progress: crate::supervisor::progress::ProgressStats,
+    /// The mission's progress and where it started from (null without a state directory).
+    pub mission: Option<MissionSummary>,
     /// The pose filter's counters per measurement channel (`inputs` sums them); null before
     /// the filter started.
     pub estimator: Option<crate::estimate::FilterStats>,
     pub link: LinkStats,
     /// sd_notify, watchdog and reloads.
     pub service: ServiceSummary,
+}
+
+/// The mission part of the run summary.
+#[derive(Debug, Clone, Serialize)]
+pub struct MissionSummary {
+    /// Planned route driven (m along it).
+    pub progress_m: f64,
+    pub resume: crate::supervisor::resume::ResumeReport,
+}
+
+impl MissionSummary {
+    fn of(sup: &crate::supervisor::Supervisor) -> Option<Self> {
+        Some(Self {
+            progress_m: sup.route_progress_m()?,
+            resume: sup.resume_report()?.clone(),
+        })
+    }
 }
 
 /// Runs the control loop until `shutdown` resolves, the run is done (`exit_on_done`) or
@@ -145,6 +164,7 @@ pub async fn supervise_with<O: BusOpener>(
     let mut mode_ticks: BTreeMap<&'static str, u64> = BTreeMap::new();
     let mut done_ticks = 0u32;
     let mut ticks = 0u64;
+    let mut kmap = KernelTimeMap::new(clock, wall_period);
     link.try_open();
     svc.start();
     tokio::pin!(shutdown);
@@ -159,8 +179,9 @@ pub async fn supervise_with<O: BusOpener>(
                     break EndCause::MaxDuration;
                 }
                 svc.before_tick(now);
+                kmap.refresh(clock);
                 // Everything that arrived before the tick belongs to it.
-                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, ev, rec));
+                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, &mut kmap, ev, rec));
                 let t = core.tick(now);
                 let stepped = Instant::now();
                 let setpoint_sent = link.send(t.setpoint);
@@ -172,7 +193,7 @@ pub async fn supervise_with<O: BusOpener>(
                 if let Some((s, outcome)) = status_sent {
                     record_send(rec, &s, now, outcome);
                 }
-                svc.after_tick(core, &t.out);
+                svc.after_tick(now, core, &t.out);
                 ticks += 1;
                 monitor.record(started - due, sent - due);
                 tick_lat.record(sent - due);
@@ -189,7 +210,7 @@ pub async fn supervise_with<O: BusOpener>(
                 }
             }
             () = svc.trigger().recv() => svc.on_reload(core),
-            ev = link.next() => on_link_event(core, clock, ev, rec),
+            ev = link.next() => on_link_event(core, clock, &mut kmap, ev, rec),
         }
     };
     svc.on_stop(core, link, clock.now(), rec);
@@ -216,6 +237,7 @@ pub async fn supervise_with<O: BusOpener>(
         commands: sup.command_counters(),
         inputs: sup.counters(),
         progress: sup.progress_stats(),
+        mission: MissionSummary::of(sup),
         estimator: sup.filter_stats(),
         link: link.stats(),
         service: svc.summary(),
@@ -225,12 +247,13 @@ pub async fn supervise_with<O: BusOpener>(
 fn on_link_event(
     core: &mut RuntimeCore,
     clock: &ScaledClock,
+    kmap: &mut KernelTimeMap,
     ev: LinkEvent,
     rec: &mut dyn Recorder,
 ) {
     match ev {
         LinkEvent::Frame { frame, kernel_time } => {
-            let at = kernel_time.map_or_else(|| clock.now(), |k| clock.from_kernel(k));
+            let at = kernel_time.map_or_else(|| clock.now(), |k| kmap.to_clock(clock, k));
             rec.rx(&frame, at);
             core.on_frame(&frame, at);
         }

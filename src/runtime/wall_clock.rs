@@ -75,6 +75,53 @@ impl ScaledClock {
     }
 }
 
+/// Kernel receive stamps onto a [`ScaledClock`] without reading a clock per frame: one pair of
+/// (wall, clock) readings, taken at each tick, converts every stamp of the frames that follow
+/// (a clock read is a system call where there is no vDSO, ~0.1 ms in the project's emulated
+/// test guest, and frames come by the hundred per second). A stamp outside the window the pair
+/// is good for — more than `window` (wall) after it, or more than 1 s before it: a frame late
+/// by a stalled loop, or a step of the wall clock — re-reads the pair first, so it maps as
+/// [`ScaledClock::from_kernel`] does.
+#[derive(Debug, Clone, Copy)]
+pub struct KernelTimeMap {
+    wall: SystemTime,
+    clock: Duration,
+    window: Duration,
+}
+
+impl KernelTimeMap {
+    /// A map read now, good for stamps up to `window` (wall) after it (a tick's wall period).
+    pub fn new(clock: &ScaledClock, window: Duration) -> Self {
+        Self {
+            wall: SystemTime::now(),
+            clock: clock.now(),
+            window,
+        }
+    }
+
+    /// Re-reads the pair (at a tick).
+    pub fn refresh(&mut self, clock: &ScaledClock) {
+        self.wall = SystemTime::now();
+        self.clock = clock.now();
+    }
+
+    /// The clock time of a kernel receive stamp.
+    pub fn to_clock(&mut self, clock: &ScaledClock, stamp: SystemTime) -> Duration {
+        let fresh = match stamp.duration_since(self.wall) {
+            Ok(after) => after <= self.window,
+            Err(e) => e.duration() <= Duration::from_secs(1),
+        };
+        if !fresh {
+            self.refresh(clock);
+            return clock.from_kernel(stamp);
+        }
+        match stamp.duration_since(self.wall) {
+            Ok(after) => self.clock + clock.from_wall(after),
+            Err(e) => self.clock.saturating_sub(clock.from_wall(e.duration())),
+        }
+    }
+}
+
 impl Clock for ScaledClock {
     fn now(&self) -> Duration {
         self.from_wall(self.epoch.elapsed())
@@ -113,6 +160,38 @@ mod tests {
         );
         let future = c.from_kernel(SystemTime::now() + Duration::from_secs(1));
         assert_eq!(future, c.now());
+    }
+}
+
+#[cfg(test)]
+mod map_tests {
+    use super::*;
+
+    #[tokio::test(flavor = "current_thread", start_paused = true)]
+    async fn the_map_converts_like_from_kernel_and_rereads_outside_its_window() {
+        let c = ScaledClock::new(10.0);
+        tokio::time::advance(Duration::from_secs(3)).await;
+        let mut m = KernelTimeMap::new(&c, Duration::from_millis(100));
+        let w = SystemTime::now();
+        // 20 ms (wall) before the map: 200 ms of clock before it
+        let t = m.to_clock(&c, w - Duration::from_millis(20));
+        let d = c.now().saturating_sub(t);
+        assert!(
+            (Duration::from_millis(199)..=Duration::from_millis(201)).contains(&d),
+            "{d:?}"
+        );
+        // 50 ms after the map (a frame between two ticks): 500 ms of clock after it
+        let t = m.to_clock(&c, w + Duration::from_millis(50));
+        let d = t.saturating_sub(c.now());
+        assert!(
+            (Duration::from_millis(499)..=Duration::from_millis(501)).contains(&d),
+            "{d:?}"
+        );
+        // a wall step an hour ahead: re-read, counts as now (as from_kernel)
+        assert_eq!(m.to_clock(&c, w + Duration::from_secs(3600)), c.now());
+        // an hour back: re-read, an hour before now (the core holds it at its last tick)
+        let back = m.to_clock(&c, SystemTime::now() - Duration::from_secs(3600));
+        assert_eq!(back, Duration::ZERO);
     }
 }
 

@@ -1,7 +1,11 @@
 //! The controller configurations `benthic sim`, `run` and the recordings name: which pose source
 //! feeds which controller (the paper's MPC / MPC+KF / MPC+AKF, the offset-free MPC+AKF+d, NMPC).
 
+use super::{SupervisorConfig, SupervisorError};
+use crate::control::mpc::LtvMpc;
+use crate::control::{ControlOutput, Controller, Nmpc, NmpcRti, ReferenceWindow};
 use crate::estimate::EstimatorKind;
+use crate::model::{Pose, WheelSpeeds};
 use serde::{Deserialize, Serialize};
 
 /// Which pose source feeds the MPC (the paper's three configurations).
@@ -85,4 +89,45 @@ impl ControllerChoice {
     pub fn names() -> String {
         Self::ALL.map(Self::as_str).join(", ")
     }
+}
+
+/// The controller `cfg` asks for (also used to rebuild it with new weights on a reload).
+pub(super) fn build_controller(
+    cfg: &SupervisorConfig,
+) -> Result<Box<dyn Controller + Send>, SupervisorError> {
+    Ok(match cfg.controller {
+        ControllerChoice::Nmpc => Box::new(Nmpc::new(
+            cfg.vehicle,
+            &cfg.mpc,
+            &cfg.nmpc,
+            cfg.limits,
+            cfg.period,
+        )?),
+        ControllerChoice::NmpcRti => Box::new(NmpcRti::new(
+            cfg.vehicle,
+            &cfg.mpc,
+            &cfg.nmpc,
+            cfg.limits,
+            cfg.period,
+        )?),
+        _ => Box::new(LtvMpc::new(cfg.vehicle, &cfg.mpc, cfg.limits, cfg.period)?),
+    })
+}
+
+/// The reference is padded past the route's end and tracking stops at the end, so a short window
+/// means a logic error; answer it like a solver failure instead of panicking.
+pub(super) fn unreachable_window(
+    mpc: &mut dyn Controller,
+    pose: &Pose,
+    u_prev: WheelSpeeds,
+) -> ControlOutput {
+    tracing::error!("reference window shorter than the horizon");
+    mpc.step(
+        pose,
+        u_prev,
+        &ReferenceWindow {
+            poses: &[],
+            inputs: &[],
+        },
+    )
 }

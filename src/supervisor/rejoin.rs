@@ -35,7 +35,7 @@ impl Supervisor {
     /// [`JoinConfig::wants_join`]). Once per mission, at the first start; a refusal (too far,
     /// no path) blocks the route: the start becomes a stop (`route_blocked`).
     pub(super) fn join_at_start(&mut self, pose: Option<&Pose>) {
-        if self.joined.is_some() || self.clock.cycle() != 0 {
+        if self.joined.is_some() || self.clock.cycle() != 0 || self.resumed() {
             return;
         }
         // A start after a fault reset tries again from where the vehicle is now.
@@ -54,35 +54,20 @@ impl Supervisor {
             .replan
             .as_ref()
             .map_or_else(|| js.route.clone(), |r| r.replanner.path().clone());
-        let period_s = self.cfg.period.as_secs_f64();
-        let step_m = js.speed_mps * period_s;
+        let step_m = js.speed_mps * self.cfg.period.as_secs_f64();
+        let speed_mps = js.speed_mps;
         let planned = join::plan(&route, p, &js.cfg.params()).and_then(|j| {
-            // The mission's own length in cycles, less the route the join skips, plus the join.
-            let skipped = (j.joined_at_route_m / step_m).round() as usize;
-            let cycles = self
-                .reference
-                .cycles()
-                .saturating_sub(skipped)
-                .saturating_add((j.join_length_m / step_m).ceil() as usize)
-                .max(1);
-            let pad = self.reference.len().saturating_sub(self.reference.cycles());
-            let r = Reference::sample(
+            self.install_joined(
                 &j.path,
-                &self.cfg.vehicle,
-                js.speed_mps,
-                period_s,
-                cycles,
-                pad,
+                j.joined_at_route_m,
+                j.join_length_m,
+                speed_mps,
+                false,
             )?;
-            Ok((j, r))
+            Ok(j)
         });
         match planned {
-            Ok((j, reference)) => {
-                let joined_cycle = (j.join_length_m / step_m).ceil() as usize;
-                self.segment_ends = j.path.segment_end_cycles(step_m, reference.cycles());
-                if let Some(rp) = self.replan.as_mut() {
-                    rp.replanner.restart_on(j.path.clone());
-                }
+            Ok(j) => {
                 tracing::info!(
                     offset_m = offset,
                     heading_err_deg = heading_err.to_degrees(),
@@ -90,13 +75,12 @@ impl Supervisor {
                     joined_at_route_m = j.joined_at_route_m,
                     "starting beside the route: joining it"
                 );
-                self.reference = reference;
                 self.joined = Some(JoinReport {
                     offset_m: offset,
                     heading_err_rad: heading_err,
                     join_length_m: j.join_length_m,
                     joined_at_route_m: j.joined_at_route_m,
-                    joined_cycle,
+                    joined_cycle: (j.join_length_m / step_m).ceil() as usize,
                 });
             }
             Err(e) => {
@@ -104,6 +88,53 @@ impl Supervisor {
                 self.join_blocked = true;
             }
         }
+    }
+
+    /// Tracks `path` from now on: a join of `join_length_m`, then the route from `joined_at_m`
+    /// on. Its length in cycles is the mission's, less the route skipped, plus the join; its
+    /// segment ends replace the route's, and the re-planner continues on it. `from_rest`: the
+    /// reference accelerates from zero at 40 % of the wheels' rate limit (and is that much
+    /// longer), for a vehicle that starts standing anywhere on the route: in a 10 m turn the
+    /// outer track needs ~1.2× that, and the MPC keeps the rest to correct with.
+    pub(super) fn install_joined(
+        &mut self,
+        path: &Path,
+        joined_at_m: f64,
+        join_length_m: f64,
+        speed_mps: f64,
+        from_rest: bool,
+    ) -> Result<(), crate::route::path::RouteError> {
+        let period_s = self.cfg.period.as_secs_f64();
+        let step_m = speed_mps * period_s;
+        let skipped = (joined_at_m / step_m).round() as usize;
+        let accel_mps2 =
+            0.4 * self.cfg.limits.du_max_rad_s / period_s * self.cfg.vehicle.wheel_radius_m;
+        // A ramp to v at a costs v / (2a) against driving at v from the start.
+        let ramp_cycles = if from_rest {
+            (speed_mps / (2.0 * accel_mps2) / period_s).ceil() as usize
+        } else {
+            0
+        };
+        let cycles = self
+            .reference
+            .cycles()
+            .saturating_sub(skipped)
+            .saturating_add((join_length_m / step_m).ceil() as usize)
+            .saturating_add(ramp_cycles)
+            .max(1);
+        let pad = self.reference.len().saturating_sub(self.reference.cycles());
+        let (vehicle, period) = (&self.cfg.vehicle, period_s);
+        let reference = if from_rest {
+            Reference::sample_from_rest(path, vehicle, speed_mps, period, cycles, pad, accel_mps2)?
+        } else {
+            Reference::sample(path, vehicle, speed_mps, period, cycles, pad)?
+        };
+        self.segment_ends = path.segment_end_cycles(step_m, reference.cycles());
+        if let Some(rp) = self.replan.as_mut() {
+            rp.replanner.restart_on(path.clone());
+        }
+        self.reference = reference;
+        Ok(())
     }
 
     /// The join the mission started with; `None` when it started on the route.

@@ -59,7 +59,14 @@ fn supervisor_with(
     controller: ControllerChoice,
     safety: &SafetyConfig,
 ) -> Result<Supervisor, SupervisorError> {
-    let s = scenario();
+    supervisor_from(&scenario(), controller, safety)
+}
+
+fn supervisor_from(
+    s: &Scenario,
+    controller: ControllerChoice,
+    safety: &SafetyConfig,
+) -> Result<Supervisor, SupervisorError> {
     let reference = s.reference().expect("reference");
     let u0 = reference.input(0);
     let cfg = SupervisorConfig {
@@ -76,11 +83,14 @@ fn supervisor_with(
 }
 
 fn rig_with(controller: ControllerChoice, safety: Option<SafetyConfig>) -> Rig {
-    let s = scenario();
+    rig_from(scenario(), controller, safety)
+}
+
+fn rig_from(s: Scenario, controller: ControllerChoice, safety: Option<SafetyConfig>) -> Rig {
     let reference = s.reference().expect("reference");
     let u0 = reference.input(0);
     let safety = safety.unwrap_or_else(SafetyConfig::unattended);
-    let sup = authenticated(supervisor_with(controller, &safety).expect("valid safety"));
+    let sup = authenticated(supervisor_from(&s, controller, &safety).expect("valid safety"));
     let (l0, _) = sup.correct(Track::Left, u0.left_rad_s);
     let (r0, _) = sup.correct(Track::Right, u0.right_rad_s);
     let truth = Calibration::paper_2024();
@@ -566,3 +576,7 @@ fn inputs_fed_as_they_arrive_give_the_same_ticks_as_a_batch() {
         assert!(fed > 150 * 10, "{fed} inputs");
     }
 }
+
+/// Mission progress kept across a restart (`resume.rs`), on the same rig.
+#[path = "resume_tests.rs"]
+mod resume;

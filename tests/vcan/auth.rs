@@ -167,6 +167,8 @@ fn a_command_replayed_after_a_restart_is_refused_and_a_killed_supervisor_stops_t
         Duration::from_millis(100),
         || {
             let iface = "bvcan21";
+            // an earlier attempt's mission is not this one's
+            let _ = std::fs::remove_file(keys_for(iface).state_dir.join("mission-state.json"));
             let _vcan = Vcan::new(iface);
             let sniff = Sniffer::start(iface);
             let surface = Surface::open(iface);
@@ -180,11 +182,32 @@ fn a_command_replayed_after_a_restart_is_refused_and_a_killed_supervisor_stops_t
             run.signal("-TERM");
             let first = run.json(Duration::from_secs(10));
             assert_eq!(first["commands"]["accepted"], 1, "{}", first["commands"]);
-            let restarted = run_10hz(iface, "1", Some(&safety));
             let n = sniff.len();
-            let again = sniff.wait_for(
-                "tracking after the restart",
-                n.max(start),
+            let restarted = run_10hz(iface, "1", Some(&safety));
+            // The mission's progress is on disk: the restarted supervisor (auto-start or not)
+            // waits in Standby for the surface to choose, and resumes on its Resume.
+            let first_status = sniff.wait_for(
+                "the restarted supervisor's status",
+                n,
+                Duration::from_secs(20),
+                |s| status_mode_of(&s.frame).is_some(),
+            );
+            std::thread::sleep(Duration::from_millis(1500));
+            let waited = sniff.len();
+            let modes: Vec<StatusMode> = sniff.frames()[first_status..waited]
+                .iter()
+                .filter_map(|s| status_mode_of(&s.frame))
+                .collect();
+            assert!(
+                modes.len() >= 10 && modes.iter().all(|m| *m == StatusMode::Standby),
+                "the restarted supervisor did not wait for Resume: {modes:?}"
+            );
+            let again = command_until(
+                &surface,
+                &sniff,
+                ModeRequest::Resume,
+                "tracking after Resume",
+                waited.max(start),
                 Duration::from_secs(20),
                 tracking,
             );

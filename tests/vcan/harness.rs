@@ -62,12 +62,34 @@ impl Drop for Vcan {
     }
 }
 
+/// The embedded contract, parsed once (the frame predicates decode every frame they look at;
+/// parsing the DBC for each costs ~1 ms natively and far more in the guest).
 pub fn codec() -> Codec {
-    Codec::embedded().expect("embedded DBC")
+    static CODEC: std::sync::OnceLock<Codec> = std::sync::OnceLock::new();
+    CODEC
+        .get_or_init(|| Codec::embedded().expect("embedded DBC"))
+        .clone()
 }
 
 pub fn id_of(kind: MessageKind) -> u16 {
     codec().message(kind).id
+}
+
+/// `benthic`'s arguments, with a state directory of its own for a `run` that names none: the
+/// mission progress a run leaves (`mission-state.json`) must never reach another test's run
+/// (the default, /var/lib/benthic, would be shared by the guest's whole suite). A test that
+/// restarts a supervisor on purpose passes its `--state-dir` (see [`key_args`]).
+pub fn hermetic(args: &[String]) -> Vec<String> {
+    static NEXT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let mut a = args.to_vec();
+    if a.first().is_some_and(|c| c == "run") && !a.iter().any(|x| x == "--state-dir") {
+        let n = NEXT.fetch_add(1, Ordering::Relaxed);
+        let dir =
+            std::env::temp_dir().join(format!("benthic-vcan-state-{}-{n}", std::process::id()));
+        a.push("--state-dir".into());
+        a.push(dir.display().to_string());
+    }
+    a
 }
 
 /// A child process that is killed if the test panics before collecting it.
@@ -85,7 +107,7 @@ impl Proc {
     /// stderr pipe (read only at the end) use "error".
     pub fn spawn_logging(what: &'static str, args: &[String], rust_log: &str) -> Self {
         let child = Command::new(BIN)
-            .args(args)
+            .args(hermetic(args))
             .env("RUST_LOG", rust_log)
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -241,6 +263,15 @@ impl Sniffer {
 
     pub fn len(&self) -> usize {
         self.frames.lock().map(|v| v.len()).unwrap_or(0)
+    }
+
+    /// `f` over the frames seen so far, without copying them (a copy of a long test's frames
+    /// costs hundreds of ms in the guest, where every fresh page is a fault to the host).
+    pub fn scan<R>(&self, f: impl FnOnce(&[Seen]) -> R) -> R {
+        match self.frames.lock() {
+            Ok(v) => f(&v),
+            Err(p) => f(&p.into_inner()),
+        }
     }
 
     /// The last `n` setpoint, status and command frames (and undecodable ones), decoded, with
@@ -485,6 +516,39 @@ pub fn relaxed_safety() -> String {
     )
     .expect("temp file");
     p.display().to_string()
+}
+
+/// Sends `req` as the surface does (every 100 ms) until `pred` holds for a frame at index
+/// `from` or later; returns its index.
+pub fn command_until(
+    surface: &Surface,
+    sniff: &Sniffer,
+    req: ModeRequest,
+    what: &str,
+    from: usize,
+    timeout: Duration,
+    pred: impl Fn(&Seen) -> bool,
+) -> usize {
+    let t0 = Instant::now();
+    // each frame is looked at once: decoding them all again every 100 ms would slow the loop
+    let mut scanned = from;
+    loop {
+        surface.raw(&surface.command(req, false, false));
+        let hit = sniff.scan(|v| {
+            let start = scanned.min(v.len());
+            scanned = v.len();
+            v[start..].iter().position(&pred).map(|i| start + i)
+        });
+        if let Some(i) = hit {
+            return i;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "{what}: not seen within {timeout:?} of sending {req:?}; the bus's last frames:\n{}",
+            sniff.describe_tail(24)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
 }
 
 /// `run` on the 10 Hz Case 1 at `k`× with auto-start, and the vehicle beside it.

@@ -20,6 +20,7 @@ mod inject;
 #[path = "../common/python.rs"]
 mod python_env;
 mod replay;
+mod restart;
 mod service;
 mod soak;
 mod stall;

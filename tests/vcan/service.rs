@@ -18,7 +18,7 @@ struct Run(Option<Child>);
 impl Run {
     fn spawn(args: &[String], env: &[(&str, String)]) -> Self {
         let mut c = Command::new(BIN);
-        c.args(args)
+        c.args(hermetic(args))
             .env("RUST_LOG", "info")
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());

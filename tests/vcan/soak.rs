@@ -8,14 +8,21 @@ use crate::inject::*;
 use crate::stall::{Window, timed};
 use std::time::{Duration, Instant};
 
-// ×10, not faster: at ×16 (a 62.5 ms wall period) host episodes that slowed the guest for tens
+// ×10 at most, not faster: at ×16 (a 62.5 ms wall period) host episodes that slowed the guest for tens
 // of seconds let ticks slip by whole periods (> 94 ms wall), the drive's watchdog stopped the
 // vehicle again and again, and 3 of 5 soaks in an hour ended in Fault while the sleeping stall
 // watcher saw little. At ×10 a tick may slip 150 ms before the drive notices. (The CPU the two
 // processes take is printed; it is mostly per-wake-up cost in the guest and shrinks under
 // pressure as wake-ups batch: 31 % of the wall time at ×16, 19-48 % at ×10.)
-const K: f64 = 10.0;
+const K_MAX: f64 = 10.0;
 const TICKS: u64 = 3589;
+/// Share of the guest's one CPU the two processes may take (measured from 5 to 15 s wall) for
+/// the soak to go on at a time scale: above it, a guest too slow for that scale (clock reads
+/// and page faults are system calls costing ~0.1 ms on some hosts, against ~0.02 ms on others)
+/// would miss deadlines that no vehicle computer would, so the soak starts again at a scale
+/// that brings the share to about half (at least ×2). Measured: 19-48 % at ×10 on most
+/// machines, 86 % on one.
+const CPU_BUDGET: f64 = 0.6;
 
 #[test]
 fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
@@ -27,6 +34,26 @@ fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_c
 }
 
 fn soak(py: Option<&str>) {
+    let mut k = K_MAX;
+    loop {
+        match soak_at(py, k) {
+            Ok(()) => return,
+            Err(share) => {
+                let next = (k * 0.5 / share).floor().clamp(2.0, k - 1.0);
+                eprintln!(
+                    "soak: the two processes took {:.0} % of the guest's CPU at x{k} (budget {:.0} %): starting again at x{next}",
+                    100.0 * share,
+                    100.0 * CPU_BUDGET
+                );
+                k = next;
+            }
+        }
+    }
+}
+
+/// The soak at time scale `k`; `Err(share)` when the processes took more than [`CPU_BUDGET`]
+/// of the CPU in the warm-up (never at ×2).
+fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
     let vcan = Vcan::new("bvcan18");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/lawnmower-1h.toml");
     // No surface node: no link watchdog. Sensor and drive-ack timeouts 10 s of mission time
@@ -44,7 +71,7 @@ fn soak(py: Option<&str>) {
     // part of what is measured); the copy is made after the run.
     let keep = std::env::var_os("BENTHIC_SOAK_KEEP_DIR").map(std::path::PathBuf::from);
     let mcap = std::env::temp_dir().join(format!("benthic-soak-{}.mcap", run_id()));
-    let k = K.to_string();
+    let k_arg = k.to_string();
     let mut v = args(&[
         "vehicle-sim",
         "--iface",
@@ -52,7 +79,7 @@ fn soak(py: Option<&str>) {
         "--scenario",
         scenario,
         "--time-scale",
-        &k,
+        &k_arg,
         "--exit-on-done",
         "--max-duration-s",
         "4000",
@@ -74,7 +101,7 @@ fn soak(py: Option<&str>) {
             "--scenario",
             scenario,
             "--time-scale",
-            &k,
+            &k_arg,
             "--auto-start",
             "--exit-on-done",
             "--max-duration-s",
@@ -88,7 +115,8 @@ fn soak(py: Option<&str>) {
     );
     let pid = run.pid();
     let t0 = Instant::now();
-    let wall_limit = Duration::from_secs_f64(TICKS as f64 / K + 60.0);
+    let wall_limit = Duration::from_secs_f64(TICKS as f64 / k + 60.0);
+    let (mut cpu_at_5s, mut budget_checked): (Option<f64>, bool) = (None, false);
     // Warm-up: 10 s wall (100 s of mission), then RSS samples every 5 s. The loop ends when
     // `run` has exited (a zombie until `json` reaps it) or at the wall limit.
     let mut samples: Vec<(f64, u64)> = Vec::new();
@@ -111,6 +139,19 @@ fn soak(py: Option<&str>) {
         }
         if let Some(c) = cpu_s(vehicle.pid()) {
             cpu_vehicle = c;
+        }
+        if el >= 5.0 && cpu_at_5s.is_none() {
+            cpu_at_5s = Some(cpu_run + cpu_vehicle);
+        }
+        if let Some(c5) = cpu_at_5s.filter(|_| el >= 15.0 && !budget_checked && k > 2.0) {
+            budget_checked = true;
+            let share = (cpu_run + cpu_vehicle - c5) / (el - 5.0);
+            if share > CPU_BUDGET {
+                run.signal("-KILL");
+                vehicle.signal("-KILL");
+                let _ = std::fs::remove_file(&mcap);
+                return Err(share);
+            }
         }
         // Every 15 s wall (150 s of mission): alternately a 1 s flood at 10k frames/s and a
         // 50 ms interface bounce.
@@ -151,7 +192,7 @@ fn soak(py: Option<&str>) {
     let (rss0, rss1) = (first.map_or(0, |s| s.1), last.map_or(0, |s| s.1));
     let rss_max = samples.iter().map(|s| s.1).max().unwrap_or(0);
     eprintln!(
-        "soak: {ticks} ticks ({:.0} s of mission) in {wall_s:.0} s wall at x{K}; final {} ({}); overruns {over}, missed {missed}; progress governor {}; VmRSS after warm-up {rss0} KiB -> end {rss1} KiB (max {rss_max}, {} samples); {floods} flood bursts, {bounces} interface bounces, link downs {}, USBL outliers rejected {} (vehicle jumped {}), encoder frames withheld {}; cycles compared {}, true deviation max {:.3} m rms {:.3} m; tick->setpoint p99 {:.0} us; record {}",
+        "soak: {ticks} ticks ({:.0} s of mission) in {wall_s:.0} s wall at x{k}; final {} ({}); overruns {over}, missed {missed}; progress governor {}; VmRSS after warm-up {rss0} KiB -> end {rss1} KiB (max {rss_max}, {} samples); {floods} flood bursts, {bounces} interface bounces, link downs {}, USBL outliers rejected {} (vehicle jumped {}), encoder frames withheld {}; cycles compared {}, true deviation max {:.3} m rms {:.3} m; tick->setpoint p99 {:.0} us; record {}",
         r["clock_s"].as_f64().unwrap_or(f64::NAN),
         r["final_mode"],
         r["stop_reason"],
@@ -210,7 +251,7 @@ fn soak(py: Option<&str>) {
     // x10 (a 100 ms wall period, 80 ms deadline): a few ticks leave late, hardly any is
     // skipped. Ticks the machine's own stalls skipped or delayed (the stall watcher's record)
     // are not benthic's; the rest are bounded.
-    let period_wall = Duration::from_secs_f64(1.0 / K);
+    let period_wall = Duration::from_secs_f64(1.0 / k);
     let (ex_missed, ex_late) = machine.explained(period_wall, period_wall.mul_f64(0.8));
     let (own_missed, own_over) = (
         missed.saturating_sub(ex_missed),
@@ -252,6 +293,7 @@ fn soak(py: Option<&str>) {
         assert_eq!(n, Some(ticks), "one tick message per tick");
     }
     let _ = std::fs::remove_file(&mcap);
+    Ok(())
 }
 
 /// The guest's PIDs repeat from boot to boot: a kept recording is named by the wall time.

@@ -79,7 +79,7 @@ proptest! {
     }
 
     #[test]
-    fn command_round_trip(mode in 0usize..5, estop in any::<bool>(), clear in any::<bool>(),
+    fn command_round_trip(mode in 0usize..ModeRequest::ALL.len(), estop in any::<bool>(), clear in any::<bool>(),
                           freshness_low in 0u32..(1 << 24), mac in any::<u32>()) {
         let c = SurfaceCommand {
             mode_request: ModeRequest::ALL[mode], estop, clear_estop: clear, freshness_low, mac,
@@ -93,7 +93,7 @@ proptest! {
     /// out-of-range mode) or by the MAC; none is acted on as anything but an EStop.
     #[test]
     fn any_single_bit_flip_of_an_authentic_command_is_refused(
-        mode in 0usize..5, estop in any::<bool>(), next in 1u64..(1 << 40), bit in 0usize..64
+        mode in 0usize..ModeRequest::ALL.len(), estop in any::<bool>(), next in 1u64..(1 << 40), bit in 0usize..64
     ) {
         use crate::auth::{CommandKey, KeyRing, Signer, Verdict, Verifier};
         let key = CommandKey::from_bytes(*b"frame-tests-key!");
@@ -384,7 +384,7 @@ fn out_of_range_raw_values_are_rejected_on_decode_and_counted() {
 fn values_outside_the_enum_are_unknown_values() {
     // A DBC that allows ModeRequest up to 15 still cannot produce a mode the enum lacks.
     let text = EMBEDDED_DBC.replacen(
-        "ModeRequest : 0|4@1+ (1,0) [0|4]",
+        "ModeRequest : 0|4@1+ (1,0) [0|6]",
         "ModeRequest : 0|4@1+ (1,0) [0|15]",
         1,
     );
