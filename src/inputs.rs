@@ -67,7 +67,8 @@ pub enum ModeRequest {
     Stop = 4,
     /// Continue the mission from its saved progress after a restart (elsewhere as `Track`).
     Resume = 5,
-    /// Start the mission over from its first lane (from Standby or Done).
+    /// Drop the saved progress and start the mission as new, joined from where the vehicle is
+    /// as at a first start (from Standby or Done).
     Restart = 6,
 }
 

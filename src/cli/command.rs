@@ -27,7 +27,8 @@ pub enum Action {
     /// ModeRequest Resume: continue a mission from the progress saved before the supervisor
     /// restarted (elsewhere as Track).
     Resume,
-    /// ModeRequest Restart: the mission over from its first lane (from Standby or Done).
+    /// ModeRequest Restart: drop the saved progress and start the mission as new, joined from
+    /// where the vehicle is (from Standby or Done).
     Restart,
     /// EStop asserted (honoured by the supervisor even unauthenticated).
     Estop,

@@ -2,7 +2,7 @@
 //! got (metres of the route as planned, never decreasing), the snapshot `benthic run` persists
 //! (`runtime/mission_keeper.rs`), and what a restarted supervisor does with it — wait for the
 //! surface, then resume near the saved progress (joining the route from there on, never a lane
-//! already driven) or restart the mission from its first lane.
+//! already driven) or restart the mission as new.
 //!
 //! Progress is the vehicle's estimate projected onto the planned route within a short window
 //! ahead of the progress so far: a lawnmower's neighbouring lane is never mistaken for the one
@@ -76,7 +76,7 @@ pub enum ResumeStatus {
     Refused,
     /// Resumed from the saved progress.
     Resumed,
-    /// Started over from the first lane on the surface's `Restart`.
+    /// Started as new on the surface's `Restart` (saved progress dropped).
     Restarted,
     /// The saved mission had ended: Done until a `Restart`.
     Complete,
@@ -345,14 +345,15 @@ impl Supervisor {
         }
     }
 
-    /// Back to the mission as planned, from its first lane (joined from where the vehicle is).
+    /// Back to the mission as planned, started as new: joined from where the vehicle is, as at a
+    /// first start.
     fn restart_mission(&mut self) {
         let Some(m) = self.mission.as_mut() else {
             return;
         };
         tracing::warn!(
             progress_m = m.progress_m,
-            "mission restart: the route from its first lane"
+            "mission restart: the saved progress dropped, the mission starts as new"
         );
         m.progress_m = 0.0;
         m.saved = None;
