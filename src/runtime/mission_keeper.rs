@@ -146,16 +146,18 @@ impl MissionKeeper {
     /// After a tick at `now`: a snapshot when one is due (the first, a mode or latch change,
     /// or [`WRITE_INTERVAL`] since the last).
     pub fn after_tick(&mut self, now: Duration, sup: &Supervisor) {
-        let Some(s) = sup.mission_snapshot(now) else {
-            return;
-        };
-        let due = self.last.is_none_or(|(t, mode, estop)| {
-            mode != s.mode || estop != s.estop_latched || now.saturating_sub(t) >= WRITE_INTERVAL
+        // Decided before the snapshot is built: most ticks write nothing.
+        let (mode, estop) = (sup.mode(), sup.estop_latched());
+        let due = self.last.is_none_or(|(t, m, e)| {
+            m != mode || e != estop || now.saturating_sub(t) >= WRITE_INTERVAL
         });
         if !due {
             return;
         }
-        self.last = Some((now, s.mode, s.estop_latched));
+        let Some(s) = sup.mission_snapshot(now) else {
+            return;
+        };
+        self.last = Some((now, mode, estop));
         let unsent = match self.writer.as_ref() {
             Some(w) => w.send(s).err(),
             None => Some(s),

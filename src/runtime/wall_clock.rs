@@ -107,17 +107,15 @@ impl KernelTimeMap {
 
     /// The clock time of a kernel receive stamp.
     pub fn to_clock(&mut self, clock: &ScaledClock, stamp: SystemTime) -> Duration {
-        let fresh = match stamp.duration_since(self.wall) {
-            Ok(after) => after <= self.window,
-            Err(e) => e.duration() <= Duration::from_secs(1),
-        };
-        if !fresh {
-            self.refresh(clock);
-            return clock.from_kernel(stamp);
-        }
         match stamp.duration_since(self.wall) {
-            Ok(after) => self.clock + clock.from_wall(after),
-            Err(e) => self.clock.saturating_sub(clock.from_wall(e.duration())),
+            Ok(after) if after <= self.window => self.clock + clock.from_wall(after),
+            Err(e) if e.duration() <= Duration::from_secs(1) => {
+                self.clock.saturating_sub(clock.from_wall(e.duration()))
+            }
+            _ => {
+                self.refresh(clock);
+                clock.from_kernel(stamp)
+            }
         }
     }
 }
