@@ -3,11 +3,13 @@
 # as two processes on kernel vcan) on real kernel CAN:
 #   - natively when this host can create a vcan interface (root and the vcan module: a vehicle
 #     computer, a laptop after `modprobe vcan`);
-#   - otherwise inside a User-Mode-Linux guest (scripts/vcan/uml-run.sh as cargo's runner; the
-#     test binary is built here, on the host, and only run in the guest).
+#   - otherwise inside User-Mode-Linux guests (scripts/vcan/uml-run.sh; the test binary is
+#     built here, on the host, and only run in the guest): two side by side when the host has
+#     two idle CPUs (the long soak and restart tests in one), one otherwise.
 # It FAILS when neither works; BENTHIC_SKIP_VCAN=1 skips it explicitly (e.g. on a laptop).
-# Extra arguments go to the test binary (e.g. a test name filter). The output is kept in
-# target/vcan-test.log; at the end a failed run says which failures were ENVIRONMENT ERRORs
+# Extra arguments go to the test binary (e.g. a test name filter; one guest then). The output is
+# kept in target/vcan-test.log (and target/vcan-test-long.log for the second guest); at the end a
+# failed run says which failures were ENVIRONMENT ERRORs
 # (the machine stalled beyond a test's tolerance in every attempt: tests/vcan/stall.rs) and
 # which were benthic's.
 set -euo pipefail
@@ -20,7 +22,11 @@ export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 # One at a time: the guest has one CPU, and the closed-loop tests time their reactions.
 args=(--test-threads=1 --nocapture "$@")
 
-cargo test --release --test vcan --no-run
+# Built once; each guest runs the binary itself (two cargo processes would queue on its lock).
+bin=$(cargo test --release --test vcan --no-run --message-format=json |
+  sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -n 1)
+[ -x "$bin" ] || { echo "scripts/vcan/test.sh: FAILED: no vcan test binary built" >&2; exit 1; }
+runner=()
 log=${CARGO_TARGET_DIR:-$PWD/target}/vcan-test.log
 
 # A build started beside the suite's host part (.ci/run builds the fuzz targets so) holds this
@@ -34,11 +40,19 @@ if [ -e "$bg_lock" ] && ! flock -n "$bg_lock" true; then
   echo "scripts/vcan/test.sh: background build ended after $(($(date +%s) - w0)) s; starting the suite" >&2
 fi
 
+# One run of the test binary: its output to "$2" (and live to the terminal when "$1" is "live"),
+# its exit status returned; a failed run says which failures were environment errors.
 run_suite() {
-  local rc
+  local mode=$1 log=$2 rc
+  shift 2
   set +e
-  cargo test --release --test vcan -- "${args[@]}" 2>&1 | tee "$log"
-  rc=${PIPESTATUS[0]}
+  if [ "$mode" = live ]; then
+    "${runner[@]}" "$bin" "$@" 2>&1 | tee "$log"
+    rc=${PIPESTATUS[0]}
+  else
+    "${runner[@]}" "$bin" "$@" >"$log" 2>&1
+    rc=$?
+  fi
   set -e
   if [ "$rc" -ne 0 ]; then
     local failed env
@@ -49,12 +63,25 @@ run_suite() {
   return "$rc"
 }
 
+# Idle CPUs of this host over one second (from /proc/stat), rounded down.
+idle_cpus() {
+  local a b
+  a=($(head -n 1 /proc/stat))
+  sleep 1
+  b=($(head -n 1 /proc/stat))
+  local total=0 i
+  for i in 1 2 3 4 5 6 7 8; do total=$((total + ${b[$i]} - ${a[$i]})); done
+  local idle=$((${b[4]} + ${b[5]} - ${a[4]} - ${a[5]}))
+  [ "$total" -gt 0 ] || { echo 0; return; }
+  echo $(((idle * $(nproc) + total / 10) / total))
+}
+
 probe=bvcanprobe$$
 probe=${probe:0:15}
 if ip link add dev "$probe" type vcan 2>/dev/null; then
   ip link del dev "$probe"
   echo "scripts/vcan/test.sh: this kernel has vcan: running natively" >&2
-  run_suite
+  run_suite live "$log" "${args[@]}"
   exit $?
 fi
 
@@ -64,8 +91,35 @@ if ! scripts/vcan/fetch.sh; then
   echo "  (set BENTHIC_SKIP_VCAN=1 to skip the vcan tests on purpose)" >&2
   exit 1
 fi
-host=$(rustc -vV | sed -n 's/^host: //p')
-var=CARGO_TARGET_$(echo "$host" | tr 'a-z-' 'A-Z_')_RUNNER
-export "$var=$PWD/scripts/vcan/uml-run.sh"
+runner=("$PWD/scripts/vcan/uml-run.sh")
 scripts/vcan/selftest.sh
-run_suite
+
+# A guest has one CPU. With two idle CPUs, two guests run side by side: the soak and the restart
+# test (the longest, ~9 min between them) in one, the rest in the other, which halves the suite's
+# wall time. On a busy host (a compile beside the suite), or with a filter given, one guest runs
+# everything in turn. BENTHIC_VCAN_GUESTS=1|2 overrides the choice.
+guests=${BENTHIC_VCAN_GUESTS:-}
+if [ -z "$guests" ]; then
+  guests=1
+  if [ $# -eq 0 ] && [ "$(idle_cpus)" -ge 2 ]; then guests=2; fi
+fi
+if [ "$guests" -lt 2 ] || [ $# -gt 0 ]; then
+  echo "scripts/vcan/test.sh: one guest" >&2
+  run_suite live "$log" "${args[@]}"
+  exit $?
+fi
+long=(soak:: restart::)
+skips=()
+for t in "${long[@]}"; do skips+=(--skip "$t"); done
+log2=${log%.log}-long.log
+echo "scripts/vcan/test.sh: two guests: ${long[*]} in one (output: $log2, printed at its end), the rest in the other" >&2
+run_suite quiet "$log2" "${args[@]}" "${long[@]}" &
+long_pid=$!
+rc=0
+run_suite live "$log" "${args[@]}" "${skips[@]}" || rc=$?
+rc2=0
+wait "$long_pid" || rc2=$?
+echo "scripts/vcan/test.sh: ---- the other guest (${long[*]}), $log2 ----" >&2
+cat "$log2"
+echo "scripts/vcan/test.sh: guests done: the rest exit $rc, ${long[*]} exit $rc2" >&2
+[ "$rc" -eq 0 ] && [ "$rc2" -eq 0 ]

@@ -57,6 +57,8 @@ pub struct InProcLoop {
     /// Smallest distance from the footprint to an obstacle's true boundary after every
     /// substep; negative is a collision. `None` without obstacles.
     min_clearance_m: Option<f64>,
+    /// The supervisor process is gone ([`Self::kill_core`]): the vehicle runs on alone.
+    core_down: bool,
 }
 
 /// The per-cycle figures of `benthic sim` (time series, compute times, clearance), kept when a
@@ -128,7 +130,22 @@ impl InProcLoop {
             max_ticks: cycles * 2 + 200,
             devs: vec![None; cycles as usize + 1],
             min_clearance_m: None,
+            core_down: false,
         }
+    }
+
+    /// The supervisor dies (a SIGKILL, a power cut of the vehicle computer): from the next step
+    /// the vehicle gets no setpoints (its drive stops on its own watchdog) and what it sends
+    /// reaches no one, until [`Self::restart_core`].
+    pub fn kill_core(&mut self) {
+        self.core_down = true;
+    }
+
+    /// A new supervisor process takes over the bus now; it ticks from the next step.
+    pub fn restart_core(&mut self, core: RuntimeCore) {
+        self.core = core;
+        self.core_down = false;
+        self.next_tick = self.now;
     }
 
     /// See the field: the smallest footprint clearance so far (`None` without obstacles).
@@ -220,6 +237,15 @@ impl InProcLoop {
                 self.to_core.append(&mut self.injected);
             }
             Bus::Direct => self.sim.advance_samples(now, &mut self.samples),
+        }
+        if self.core_down {
+            self.to_core.clear();
+            self.samples.clear();
+            if self.sim.plant_time() > before {
+                self.clearance();
+            }
+            self.now += SUBSTEP;
+            return None;
         }
         // Ingestion is timed apart from the truth model: what the vehicle computer does.
         let t0 = book.as_ref().map(|b| b.clock.now());
@@ -404,3 +430,7 @@ mod tests {
         );
     }
 }
+
+#[cfg(test)]
+#[path = "restart_tests.rs"]
+mod restart_tests;

@@ -14,6 +14,11 @@ use super::{SimError, count_and_warn};
 use crate::model::{BodyRates, Pose, VehicleParams, WheelSpeeds};
 use serde::Serialize;
 
+/// Track speed from which the whole current (its coupling) reaches the vehicle (m/s); below it
+/// the share falls in proportion, to none at rest. Every scenario here drives at 1 m/s, so
+/// while it cruises the current acts as it always has.
+const CURRENT_FULL_FROM_MPS: f64 = 0.5;
+
 /// Maps a drive-wheel angular speed to the track's speed over ground before sinkage/skid effects
 /// (the lead implements it for the calibration polynomial type).
 pub trait TrackResponse {
@@ -294,10 +299,14 @@ impl Plant {
         );
         let speed = 0.5 * (vl + vr);
         let yaw_rate = (vr - vl) / self.yaw_gauge_m;
+        // The vehicle is held on the bed by the shear resistance of its tracks; a small side
+        // force (the current's drag) only tilts the direction in which sliding tracks slip, so
+        // the drift it causes grows with the tracks' speed and vanishes at rest.
+        let held = (vl.abs().max(vr.abs()) / CURRENT_FULL_FROM_MPS).min(1.0);
         let current = self
             .current
             .as_ref()
-            .map_or([0.0; 2], Current::velocity_mps);
+            .map_or([0.0; 2], |c| c.velocity_mps().map(|v| v * held));
         let side_slip = -self.side_slip_gain_s * speed * yaw_rate;
         Motion {
             left_mps: vl,

@@ -139,20 +139,28 @@ fn skid_alone_divides_yaw_rate_by_chi_and_slips_outward() {
 }
 
 #[test]
-fn current_alone_drifts_at_drift_speed() {
+fn current_drifts_a_moving_vehicle_in_full_and_one_at_rest_not_at_all() {
     let mut cfg = TruthConfig::all_off();
     cfg.current.enabled = true;
     cfg.current.gauss_markov_sigma_mps = 0.0;
+    // At rest the bed holds the vehicle: 100 s of a 0.05 m/s current move it nowhere.
     let mut p = plant_with(&cfg, Pose::default(), 0);
     run(&mut p, WheelSpeeds::ZERO, 0.01, 10_000);
     let st = p.state();
     assert!(
-        st.pose.x_m.abs() < 1e-9 && (st.pose.y_m - 5.0).abs() < 1e-9,
+        st.pose.distance_to(&Pose::default()) < 1e-12,
         "{:?}",
         st.pose
     );
-    assert!((st.distance_m - 5.0).abs() < 1e-9);
-    assert!((st.current_north_mps - 0.05).abs() < 1e-15);
+    assert_eq!(st.distance_m, 0.0);
+    assert_eq!((st.current_east_mps, st.current_north_mps), (0.0, 0.0));
+
+    // Creeping at 0.15 m/s (0.3 of the 0.5 m/s from which it is whole): 0.3 of the drift.
+    let mut p = plant_with(&cfg, Pose::default(), 0);
+    run(&mut p, WheelSpeeds::new(0.5, 0.5), 0.01, 10_000);
+    let y = p.state().pose.y_m;
+    assert!((y - 0.3 * 5.0).abs() < 1e-9, "{y}");
+    assert!((p.state().current_north_mps - 0.3 * 0.05).abs() < 1e-12);
 
     // Driving east at 0.9 m/s: the current adds its displacement to the nominal one.
     let mut p = plant_with(&cfg, Pose::default(), 0);
@@ -162,10 +170,10 @@ fn current_alone_drifts_at_drift_speed() {
     // With the Gauss–Markov part (σ 0.02 m/s, τ 300 s) the drift stays within a few σ·t.
     cfg.current.gauss_markov_sigma_mps = 0.02;
     let mut p = plant_with(&cfg, Pose::default(), 4);
-    run(&mut p, WheelSpeeds::ZERO, 0.01, 10_000);
+    run(&mut p, WheelSpeeds::new(3.0, 3.0), 0.01, 10_000);
     let st = p.state();
-    assert!((st.pose.y_m - 5.0).abs() < 6.0 && st.pose.x_m.abs() < 6.0);
-    assert!(st.pose.y_m != 5.0 && st.pose.x_m != 0.0);
+    assert!((st.pose.y_m - 5.0).abs() < 6.0 && (st.pose.x_m - 90.0).abs() < 6.0);
+    assert!(st.pose.y_m != 5.0 && st.pose.x_m != 90.0);
 }
 
 #[test]

@@ -143,7 +143,8 @@ pub struct CurrentConfig {
     pub gauss_markov_sigma_mps: f64,
     /// Fraction of the current velocity transmitted to the vehicle pressed on the bed by its
     /// submerged weight: 0 = tracks hold it perfectly, 1 = it moves with the water (worst case,
-    /// the lumped disturbance the paper's adaptive KF is meant to absorb).
+    /// the lumped disturbance the paper's adaptive KF is meant to absorb). It acts through the
+    /// tracks' slip: in full from 0.5 m/s of track speed, in proportion below, none at rest.
     pub coupling: f64,
 }
 

@@ -2,7 +2,7 @@
 //! 1's two lanes (10 Hz, ×2) and restarted by the test each time, as systemd would. Each restart
 //! waits in Standby for the surface, resumes on `Resume` from the progress in its state
 //! directory, and the vehicle (the truth in vehicle-sim's recording) never goes back along the
-//! route, drives no lane twice and stays within 0.6 m of the route.
+//! route, drives no lane twice and stays near the route (0.556 m measured after rejoining).
 
 use crate::harness::*;
 use crate::stall::timed;
@@ -251,15 +251,16 @@ fn a_supervisor_killed_ten_times_resumes_each_time_and_never_drives_back() {
                 route.length_m(),
                 v["vehicle"]
             );
-            // Issue 17 asks for 0.6 m after rejoining: met in some runs (0.572 m), not in all
-            // (1.012 m, 5 m after a kill on the second lane), so the bound here is what the
-            // resume reliably does today, and the gap is open in the issue.
+            // Issue 17 asks for 0.6 m after rejoining. Measured here 0.556 m after and 0.599 m
+            // while rejoining (1.07 and 1.43 m while the truth model let the current push a
+            // vehicle at rest); the deterministic in-memory twin (src/node/restart_tests.rs)
+            // pins 0.6 m, and this real-clock run keeps room for the host's timing.
             assert!(
-                worst <= 1.5,
+                worst <= 0.7,
                 "truth {worst:.3} m from the route after rejoining"
             );
             assert!(
-                worst_rejoin <= 2.0,
+                worst_rejoin <= 1.0,
                 "truth {worst_rejoin:.3} m from the route while rejoining"
             );
             assert!(
