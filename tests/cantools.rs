@@ -9,8 +9,8 @@ use benthic::inputs::{SensorInput, Track};
 use benthic::wire::crc::frame_crc;
 use benthic::wire::dbc::{Codec, MessageKind};
 use benthic::wire::frame::{
-    Attitude, Decoded, FaultBits, FrameError, ModeRequest, MotorSetpoint, RawFrame, StatusMode,
-    SupervisorStatus, SurfaceCommand,
+    Attitude, Decoded, FaultBits, FrameError, MissionProgress, ModeRequest, MotorSetpoint,
+    RawFrame, ResumeState, StatusMode, SupervisorStatus, SurfaceCommand,
 };
 use rand::{Rng, RngCore, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -84,6 +84,7 @@ enum Row {
     Status(SupervisorStatus),
     Attitude(Attitude),
     Sensor(SensorInput),
+    Progress(MissionProgress),
 }
 
 fn flag(b: bool) -> u8 {
@@ -102,6 +103,7 @@ impl Row {
             Row::Status(s) => c.encode_status(s),
             Row::Attitude(a) => c.encode_attitude(a),
             Row::Sensor(s) => c.encode_sensor(s, SENT_AT),
+            Row::Progress(p) => c.encode_progress(p),
         }
     }
 
@@ -159,6 +161,11 @@ impl Row {
                 "UsblFix",
                 json!({"East": east_m, "North": north_m, "Sigma": sigma_m, "Age": age_s(valid_at)}),
             ),
+            Row::Progress(p) => (
+                "MissionProgress",
+                json!({"Progress": p.progress_m, "RouteLength": p.route_length_m,
+                       "ResumeState": p.resume as u8, "SegmentsCompleted": p.segments_completed}),
+            ),
             Row::Sensor(SensorInput::InsAttitude { .. }) => unreachable!("rows use Row::Attitude"),
         };
         json!({"message": message, "signals": signals})
@@ -182,6 +189,12 @@ fn rust_signals(c: &Codec, f: &RawFrame) -> Result<Vec<(&'static str, f64)>, Fra
             ("ClearEStop", b(s.clear_estop)),
             ("Freshness", f64::from(s.freshness_low)),
             ("Mac", f64::from(s.mac)),
+        ],
+        Decoded::Progress(p) => vec![
+            ("Progress", p.progress_m),
+            ("RouteLength", p.route_length_m),
+            ("ResumeState", f64::from(p.resume as u8)),
+            ("SegmentsCompleted", f64::from(p.segments_completed)),
         ],
         Decoded::Status(s) => vec![
             ("Mode", f64::from(s.mode as u8)),
@@ -260,6 +273,12 @@ fn table(rng: &mut ChaCha8Rng) -> (Vec<Row>, Vec<Row>) {
             solve_time_us: u(0.0, 1_310_700.0) as u32,
             cycle: u(0.0, 65535.0) as u16,
         }));
+        ok.push(Row::Progress(MissionProgress {
+            progress_m: u(0.0, 838_860.75),
+            route_length_m: u(0.0, 838_860.75),
+            resume: ResumeState::ALL[(i % 6) as usize],
+            segments_completed: u(0.0, 4095.0) as u16,
+        }));
         ok.push(Row::Attitude(Attitude {
             heading_rad: u(-HEADING_MAX_RAD, HEADING_MAX_RAD),
             yaw_rate_rad_s: u(-3.0, 3.0),
@@ -307,6 +326,14 @@ fn table(rng: &mut ChaCha8Rng) -> (Vec<Row>, Vec<Row>) {
             cycle: 65535,
         })
     };
+    let prog = |p, l, k| {
+        Row::Progress(MissionProgress {
+            progress_m: p,
+            route_length_m: l,
+            resume: ResumeState::Complete,
+            segments_completed: k,
+        })
+    };
     let pos = |e, n, s, age| {
         Row::Sensor(SensorInput::InsPosition {
             east_m: e,
@@ -327,6 +354,8 @@ fn table(rng: &mut ChaCha8Rng) -> (Vec<Row>, Vec<Row>) {
         st(0.0, 70),
         pos(160_000.0, -160_000.0, 12.75, 0.63),
         pos(-0.005, 0.015, 0.0, 0.0),
+        prog(838_860.75, 0.0, 4095),
+        prog(0.05, 838_860.7, 1),
         Row::Attitude(Attitude {
             heading_rad: HEADING_MAX_RAD,
             yaw_rate_rad_s: -3.0,
@@ -341,6 +370,9 @@ fn table(rng: &mut ChaCha8Rng) -> (Vec<Row>, Vec<Row>) {
         st(32.769, 0),
         st(0.0, 1_310_740),
         pos(160_000.02, 0.0, 1.0, 0.1),
+        prog(838_860.8, 1.0, 0),
+        prog(-0.05, 1.0, 0),
+        prog(1.0, 1.0, 4096),
         pos(0.0, 0.0, 12.8, 0.1),
         pos(0.0, 0.0, 1.0, 0.65),
         Row::Attitude(Attitude {

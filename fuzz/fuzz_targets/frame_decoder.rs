@@ -38,6 +38,9 @@ fuzz_target!(|data: &[u8]| {
                 east_m.is_finite() && north_m.is_finite()
             }
             Decoded::Setpoint(s) => s.left_rad_s.is_finite() && s.right_rad_s.is_finite(),
+            Decoded::Progress(p) => {
+                p.progress_m.is_finite() && p.progress_m >= 0.0 && p.route_length_m.is_finite()
+            }
             Decoded::Command(_) | Decoded::Status(_) => true,
         };
         assert!(ok, "non-finite value decoded from {f:?}");

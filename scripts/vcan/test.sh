@@ -23,7 +23,9 @@ export CARGO_TERM_COLOR=${CARGO_TERM_COLOR:-never}
 args=(--test-threads=1 --nocapture "$@")
 
 # Built once; each guest runs the binary itself (two cargo processes would queue on its lock).
+# The JSON lists every executable built (the benthic binary the tests run too): take the test's.
 bin=$(cargo test --release --test vcan --no-run --message-format=json |
+  grep -F '"kind":["test"],' | grep -F '"name":"vcan",' |
   sed -n 's/.*"executable":"\([^"]*\)".*/\1/p' | tail -n 1)
 [ -x "$bin" ] || { echo "scripts/vcan/test.sh: FAILED: no vcan test binary built" >&2; exit 1; }
 runner=()

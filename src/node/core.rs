@@ -8,7 +8,8 @@ use crate::safety::Mode;
 use crate::supervisor::{StampedCommand, StepOutput, Supervisor};
 use crate::wire::dbc::Codec;
 use crate::wire::frame::{
-    Decoded, FaultBits, MotorSetpoint, RawFrame, StatusMode, SupervisorStatus,
+    Decoded, FaultBits, MissionProgress, MotorSetpoint, RawFrame, ResumeState, StatusMode,
+    SupervisorStatus,
 };
 use serde::Serialize;
 use std::time::Duration;
@@ -48,6 +49,9 @@ pub struct Tick {
     pub command: MotorSetpoint,
     /// `None` only if the status could not be encoded (counted in `encode_failures`).
     pub status: Option<RawFrame>,
+    /// `MissionProgress`, once a second and when the resume state changes, from a supervisor
+    /// that keeps its mission ([`Supervisor::with_mission`]).
+    pub progress: Option<RawFrame>,
     pub out: StepOutput,
     /// Arrival of the newest encoder frame this tick consumed (for the latency figure).
     pub newest_encoder_at: Option<Duration>,
@@ -69,6 +73,9 @@ pub struct RuntimeCore {
     /// Measures the control step for the status frame's `SolveTime` (the runtime injects a
     /// wall clock); `None` in the virtual-time loops and replay, where it reports 0.
     compute_clock: Option<Box<dyn Clock + Send>>,
+    /// The resume state the last `MissionProgress` carried, and ticks until the next one is due.
+    progress_sent: Option<ResumeState>,
+    progress_in: u64,
 }
 
 fn count_and_warn(counter: &mut u64, what: &str) {
@@ -91,6 +98,8 @@ impl RuntimeCore {
             rejects_seen: 0,
             last_tick: Duration::ZERO,
             compute_clock: None,
+            progress_sent: None,
+            progress_in: 0,
         }
     }
 
@@ -138,7 +147,7 @@ impl RuntimeCore {
                     command,
                 });
             }
-            Ok(Decoded::Setpoint(_) | Decoded::Status(_)) => count_and_warn(
+            Ok(Decoded::Setpoint(_) | Decoded::Status(_) | Decoded::Progress(_)) => count_and_warn(
                 &mut self.stats.foreign_supervisor,
                 "setpoint/status frames from another node: is a second supervisor on the bus?",
             ),
@@ -245,14 +254,42 @@ impl RuntimeCore {
         if status.is_none() {
             self.stats.encode_failures += 1;
         }
+        let progress = self.progress_frame();
         Tick {
             setpoint,
             command,
             status,
+            progress,
             out,
             newest_encoder_at,
             inputs,
         }
+    }
+
+    /// `MissionProgress` when one is due: once a second (in ticks of the control period) and
+    /// at once when the resume state changes.
+    fn progress_frame(&mut self) -> Option<RawFrame> {
+        let v = self.sup.mission_progress()?;
+        let resume = ResumeState::of(v.status);
+        self.progress_in = self.progress_in.saturating_sub(1);
+        if self.progress_in > 0 && self.progress_sent == Some(resume) {
+            return None;
+        }
+        let period = self.sup.config().period.as_secs_f64();
+        self.progress_in = (1.0 / period).round().max(1.0) as u64;
+        self.progress_sent = Some(resume);
+        let p = MissionProgress {
+            progress_m: v.progress_m,
+            route_length_m: v.route_length_m,
+            resume,
+            segments_completed: u16::try_from(v.segments_completed).unwrap_or(u16::MAX),
+        }
+        .limited();
+        let f = self.codec.encode_progress(&p).ok();
+        if f.is_none() {
+            self.stats.encode_failures += 1;
+        }
+        f
     }
 
     /// Zero, drive disabled: the answer to anything the encoder refuses.

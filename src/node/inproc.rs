@@ -275,7 +275,7 @@ impl InProcLoop {
                 Bus::Frames => {
                     obs.tx(&t.setpoint, now);
                     self.sim.on_frame(&t.setpoint, now, &mut self.back);
-                    if let Some(s) = t.status {
+                    for s in t.status.into_iter().chain(t.progress) {
                         obs.tx(&s, now);
                         self.sim.on_frame(&s, now, &mut self.back);
                     }

@@ -17,6 +17,7 @@ use crate::scenario::Scenario;
 use crate::supervisor::ControllerChoice;
 use crate::supervisor::resume::{MissionSnapshot, SavedMission};
 use crate::wire::dbc::Codec;
+use crate::wire::frame::{Decoded, MissionProgress, ResumeState};
 use crate::wire::values::ModeRequest;
 use std::time::Duration;
 
@@ -68,6 +69,18 @@ fn core(m: &Mission, saved: Option<MissionSnapshot>, above: u64) -> RuntimeCore 
     RuntimeCore::new(Codec::embedded().expect("codec"), sup)
 }
 
+/// The vehicle node as a separate process would be: waiting for the first enabled setpoint.
+fn vehicle(m: &Mission) -> VehicleSim {
+    let launch = m.launch_setpoints(&Calibration::paper_2024(), true);
+    VehicleSim::new(
+        Codec::embedded().expect("codec"),
+        m.clone(),
+        launch,
+        VehicleConfig::default(),
+    )
+    .expect("sim")
+}
+
 struct Figures {
     /// Largest distance of the truth from the route outside the rejoining windows (m).
     tracking_max_m: f64,
@@ -86,16 +99,7 @@ struct Figures {
 fn restarted_run(kills: &[f64], down: Duration) -> Figures {
     let m = mission();
     let route = m.scenario.path.clone();
-    let cal = Calibration::paper_2024();
-    let launch = m.launch_setpoints(&cal, true);
-    let sim = VehicleSim::new(
-        Codec::embedded().expect("codec"),
-        m.clone(),
-        launch,
-        VehicleConfig::default(),
-    )
-    .expect("sim");
-    let mut lp = InProcLoop::new(core(&m, None, 0), sim);
+    let mut lp = InProcLoop::new(core(&m, None, 0), vehicle(&m));
     let mut signer = Signer::new(key(), 1);
     let mut track: Vec<Pose> = Vec::new();
     let mut resumed_from = Vec::new();
@@ -260,4 +264,115 @@ fn restarts_at_other_moments_add_little_to_the_undisturbed_deviation() {
         worst <= undisturbed + 0.1,
         "{worst:.3} m with restarts, {undisturbed:.3} m without"
     );
+}
+
+/// The `MissionProgress` frames of ticks.
+fn progress_frames(lp: &InProcLoop, ticks: &[crate::node::core::Tick]) -> Vec<MissionProgress> {
+    ticks
+        .iter()
+        .filter_map(|t| t.progress)
+        .map(|f| match lp.core().codec().decode(&f, Duration::ZERO) {
+            Ok(Decoded::Progress(p)) => p,
+            other => panic!("not a progress frame: {other:?}"),
+        })
+        .collect()
+}
+
+#[test]
+fn the_restarted_supervisor_reports_its_resume_point_on_the_bus_until_resumed() {
+    let m = mission();
+    let mut lp = InProcLoop::new(core(&m, None, 0), vehicle(&m));
+    let mut ticks = Vec::new();
+    while lp.core().supervisor().route_progress_m().unwrap_or(0.0) < 40.0 {
+        ticks.extend(lp.step_tick(&mut NoObserver));
+    }
+    // Once a second while driving, progress never going back, one lane done by 40 m.
+    let sent = progress_frames(&lp, &ticks);
+    let secs = ticks.len() as f64 * 0.1;
+    assert!(
+        (sent.len() as f64 - secs).abs() <= 1.0,
+        "{} frames in {secs:.1} s",
+        sent.len()
+    );
+    assert!(sent.windows(2).all(|w| w[1].progress_m >= w[0].progress_m));
+    let last = sent.last().expect("frames");
+    assert_eq!(
+        (last.resume, last.segments_completed),
+        (ResumeState::Fresh, 1)
+    );
+    assert!((last.route_length_m - m.scenario.path.length_m()).abs() <= 0.025);
+
+    let snap = lp
+        .core()
+        .supervisor()
+        .mission_snapshot(lp.now())
+        .expect("mission kept");
+    lp.kill_core();
+    for _ in 0..300 {
+        lp.step(&mut NoObserver);
+    }
+    lp.restart_core(core(&m, Some(snap.clone()), 0));
+    let mut waiting = Vec::new();
+    while waiting.len() < 50 {
+        waiting.extend(lp.step_tick(&mut NoObserver));
+    }
+    assert!(waiting.iter().all(|t| t.out.mode == Mode::Standby));
+    // The first tick reports the resume point, then once a second.
+    assert!(waiting[0].progress.is_some());
+    let pending = progress_frames(&lp, &waiting);
+    assert_eq!(pending.len(), 5, "{pending:?}");
+    for p in &pending {
+        assert_eq!(p.resume, ResumeState::Pending);
+        assert!(
+            (p.progress_m - snap.progress_m).abs() <= 0.025,
+            "{p:?} vs {snap:?}"
+        );
+        assert_eq!(p.segments_completed, 1);
+    }
+
+    // Resume: the change is on the bus at once, the progress goes on from the saved point.
+    let mut signer = Signer::new(key(), 1);
+    let f = lp
+        .core()
+        .codec()
+        .sign_command(ModeRequest::Resume, false, false, &mut signer)
+        .expect("encodes");
+    lp.inject(&[f]);
+    let mut after = Vec::new();
+    while after.len() < 40 {
+        after.extend(lp.step_tick(&mut NoObserver));
+    }
+    let first = after
+        .iter()
+        .position(|t| t.out.mode == Mode::Tracking)
+        .expect("tracking after Resume");
+    let resumed = progress_frames(&lp, &after[first..first + 1]);
+    assert_eq!(resumed.len(), 1, "the change is sent on its tick");
+    assert_eq!(resumed[0].resume, ResumeState::Resumed);
+    let later = progress_frames(&lp, &after[first..]);
+    assert!(later.iter().all(|p| p.resume == ResumeState::Resumed));
+    assert!(
+        later
+            .iter()
+            .all(|p| p.progress_m >= snap.progress_m - 0.025)
+    );
+    assert!(later.last().expect("frames").progress_m > snap.progress_m + 1.0);
+}
+
+#[test]
+fn a_run_that_keeps_no_mission_sends_no_progress_frame() {
+    let m = mission();
+    let cal = Calibration::paper_2024();
+    let sup = m
+        .supervisor(ControllerChoice::MpcKf, true, &cal, &safety(), 1.0)
+        .expect("supervisor");
+    let mut lp = InProcLoop::new(
+        RuntimeCore::new(Codec::embedded().expect("codec"), sup),
+        vehicle(&m),
+    );
+    let mut ticks = Vec::new();
+    while ticks.len() < 50 {
+        ticks.extend(lp.step_tick(&mut NoObserver));
+    }
+    assert!(ticks.iter().all(|t| t.progress.is_none()));
 }

@@ -176,6 +176,10 @@ pub fn decoded_message(codec: &Codec, f: &RawFrame, at: Duration) -> Option<Vec<
             "value": {"mode": s.mode.dbc_name(), "faults": s.faults.bits(),
                       "lateral_deviation_m": s.lateral_deviation_m,
                       "solve_time_us": s.solve_time_us, "cycle": s.cycle}}),
+        Ok(Decoded::Progress(p)) => json!({"id": f.id, "message": message, "ok": true,
+            "value": {"progress_m": p.progress_m, "route_length_m": p.route_length_m,
+                      "resume_state": p.resume.dbc_name(),
+                      "segments_completed": p.segments_completed}}),
         Err(e) => json!({"id": f.id, "message": message, "ok": false, "error": e.to_string()}),
     };
     Some(to_vec(&v))

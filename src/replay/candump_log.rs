@@ -1,7 +1,7 @@
 //! `candump -l` logs as replay input. A candump log has no tick times and no configuration: the
 //! configuration comes from the command line, and each `MotorSetpoint` (0x020) line marks a tick
-//! at its time stamp (the following `SupervisorStatus`, 0x200, is that tick's status). Every
-//! other classic 11-bit data frame is an input; remote, error and 29-bit frames are skipped and
+//! at its time stamp (the following `SupervisorStatus`, 0x200, is that tick's status;
+//! `MissionProgress`, 0x201, is skipped). Every other classic 11-bit data frame is an input; remote, error and 29-bit frames are skipped and
 //! counted. The supervisor ticks at once when it starts, so inputs stamped more than
 //! [`STARTUP_WINDOW`] before the first setpoint line predate it (a capture started before the
 //! supervisor) and are not fed; clock time = (stamp − first fed stamp) × time scale.
@@ -11,9 +11,10 @@ use crate::wire::candump::{LogLine, parse_line};
 use std::path::PathBuf;
 use std::time::Duration;
 
-/// Setpoint and status ids of the contract: the supervisor's outputs.
+/// Setpoint, status and progress ids of the contract: the supervisor's outputs.
 pub const SETPOINT_ID: u16 = 0x020;
 pub const STATUS_ID: u16 = 0x200;
+pub const PROGRESS_ID: u16 = 0x201;
 /// Inputs this long (wall) before the first setpoint line are fed: they arrived while the first
 /// tick computed (or, in `run --candump` logs, share its stamp).
 pub const STARTUP_WINDOW: Duration = Duration::from_millis(20);
@@ -111,6 +112,8 @@ pub fn read(paths: &[PathBuf], time_scale: f64) -> Result<(Log, u64), ReplayErro
                     o.status = Some(frame);
                 }
             }
+            // The supervisor's own output, not an input (the replay does not compare it).
+            PROGRESS_ID => {}
             _ => log.events.push(Event::Rx { frame, at }),
         }
     }

@@ -188,9 +188,10 @@ pub async fn supervise_with<O: BusOpener>(
                 let sent_at = clock.now();
                 let sent = Instant::now();
                 let status_sent = t.status.map(|s| (s, link.send(s)));
+                let progress_sent = t.progress.map(|s| (s, link.send(s)));
                 rec.tick(now, &t, core.supervisor());
                 record_send(rec, &t.setpoint, now, setpoint_sent);
-                if let Some((s, outcome)) = status_sent {
+                for (s, outcome) in status_sent.into_iter().chain(progress_sent) {
                     record_send(rec, &s, now, outcome);
                 }
                 svc.after_tick(now, core, &t.out);

@@ -149,6 +149,16 @@ pub fn route_id(
     format!("{:x}", h.finalize())
 }
 
+/// The mission's progress for the bus ([`Supervisor::mission_progress`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProgressView {
+    /// Planned route driven so far; the saved progress while the surface's choice is pending.
+    pub progress_m: f64,
+    pub route_length_m: f64,
+    pub segments_completed: usize,
+    pub status: ResumeStatus,
+}
+
 /// The supervisor's mission bookkeeping (`Supervisor::with_mission`).
 pub(super) struct MissionTrack {
     id: String,
@@ -448,10 +458,7 @@ impl Supervisor {
     pub fn mission_snapshot(&self, now: Duration) -> Option<MissionSnapshot> {
         let m = self.mission.as_ref()?;
         // While the choice is pending the saved progress stands (nothing has been driven).
-        let progress_m = match &m.saved {
-            Some(SavedMission::Snapshot(s)) => s.progress_m.max(m.progress_m),
-            _ => m.progress_m,
-        };
+        let progress_m = self.mission_progress()?.progress_m;
         Some(MissionSnapshot {
             version: SNAPSHOT_VERSION,
             route_id: m.id.clone(),
@@ -467,6 +474,20 @@ impl Supervisor {
             pose: m.last_pose,
             clock_s: now.as_secs_f64(),
             cycle: self.clock.cycle(),
+        })
+    }
+
+    /// What `MissionProgress` reports: as [`Self::mission_snapshot`] without building one.
+    pub fn mission_progress(&self) -> Option<ProgressView> {
+        let m = self.mission.as_ref()?;
+        Some(ProgressView {
+            progress_m: match &m.saved {
+                Some(SavedMission::Snapshot(s)) => s.progress_m.max(m.progress_m),
+                _ => m.progress_m,
+            },
+            route_length_m: m.route.length_m(),
+            segments_completed: m.segments_completed(),
+            status: m.report.status,
         })
     }
 

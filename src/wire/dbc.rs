@@ -157,9 +157,10 @@ pub enum MessageKind {
     InsPosition = 5,
     UsblFix = 6,
     SupervisorStatus = 7,
+    MissionProgress = 8,
 }
 
-const KIND_COUNT: usize = 8;
+const KIND_COUNT: usize = 9;
 
 impl MessageKind {
     pub const ALL: [MessageKind; KIND_COUNT] = [
@@ -171,6 +172,7 @@ impl MessageKind {
         Self::InsPosition,
         Self::UsblFix,
         Self::SupervisorStatus,
+        Self::MissionProgress,
     ];
 
     /// The `BO_` name in the DBC.
@@ -184,6 +186,7 @@ impl MessageKind {
             Self::InsPosition => "InsPosition",
             Self::UsblFix => "UsblFix",
             Self::SupervisorStatus => "SupervisorStatus",
+            Self::MissionProgress => "MissionProgress",
         }
     }
 
@@ -197,6 +200,12 @@ impl MessageKind {
             Self::InsAttitude => &["Heading", "YawRate", "Roll", "Pitch", "HeadingSigma"],
             Self::InsPosition | Self::UsblFix => &["East", "North", "Sigma", "Age"],
             Self::SupervisorStatus => &["Mode", "Faults", "LateralDeviation", "SolveTime", "Cycle"],
+            Self::MissionProgress => &[
+                "Progress",
+                "RouteLength",
+                "ResumeState",
+                "SegmentsCompleted",
+            ],
         }
     }
 

@@ -23,11 +23,13 @@ use crate::wire::dbc::{Codec, MessageKind, MessageSpec};
 use crate::wire::signal::ValueFault;
 pub use crate::wire::values::{FaultBits, ModeRequest, StatusMode};
 pub use command::{SurfaceCommand, command_byte};
+pub use progress::{MissionProgress, ResumeState};
 use std::fmt;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
 mod command;
+mod progress;
 
 /// A classic CAN frame as the codec sees it; the socket layer converts to and from its own type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -109,6 +111,7 @@ pub enum Decoded {
     Command(SurfaceCommand),
     Setpoint(MotorSetpoint),
     Status(SupervisorStatus),
+    Progress(MissionProgress),
 }
 
 /// Why a frame could not be encoded, decoded or accepted.
@@ -578,6 +581,16 @@ impl Codec {
                     lateral_deviation_m: deviation,
                     solve_time_us: solve_us as u32,
                     cycle: cycle as u16,
+                })
+            }
+            MessageKind::MissionProgress => {
+                let [progress_m, route_length_m, resume, segments] = self.values(m, f)?;
+                Decoded::Progress(MissionProgress {
+                    progress_m,
+                    route_length_m,
+                    resume: ResumeState::from_raw(resume as i64)
+                        .ok_or_else(|| unknown("ResumeState", resume))?,
+                    segments_completed: segments as u16,
                 })
             }
         })

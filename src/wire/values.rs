@@ -1,11 +1,12 @@
 //! Value tables of the CAN contract as Rust types: the status frame's mode and the mapping of
-//! the supervisor's mode onto it; the surface's mode requests (`inputs`) and the fault bits
+//! the supervisor's mode onto it, the progress frame's resume state; the surface's mode requests (`inputs`) and the fault bits
 //! (`safety`) are the core's own types, re-exported here. The DBC's `VAL_` tables must name the
 //! same values (checked when a codec is built).
 
 pub use crate::inputs::ModeRequest;
 pub use crate::safety::FaultBits;
 use crate::safety::Mode;
+use crate::supervisor::resume::ResumeStatus;
 
 /// Supervisor mode reported in `SupervisorStatus.Mode`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -52,6 +53,55 @@ impl StatusMode {
             Mode::Stopping => Self::Stopping,
             Mode::Done => Self::Done,
             Mode::Fault => Self::Fault,
+        }
+    }
+}
+
+/// Where the mission started from, as `MissionProgress.ResumeState` reports it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ResumeState {
+    Fresh = 0,
+    Pending = 1,
+    Refused = 2,
+    Resumed = 3,
+    Restarted = 4,
+    Complete = 5,
+}
+
+impl ResumeState {
+    pub const ALL: [ResumeState; 6] = [
+        Self::Fresh,
+        Self::Pending,
+        Self::Refused,
+        Self::Resumed,
+        Self::Restarted,
+        Self::Complete,
+    ];
+
+    pub fn dbc_name(self) -> &'static str {
+        match self {
+            Self::Fresh => "Fresh",
+            Self::Pending => "Pending",
+            Self::Refused => "Refused",
+            Self::Resumed => "Resumed",
+            Self::Restarted => "Restarted",
+            Self::Complete => "Complete",
+        }
+    }
+
+    pub fn from_raw(raw: i64) -> Option<Self> {
+        Self::ALL.into_iter().find(|m| *m as i64 == raw)
+    }
+
+    /// The supervisor's resume status as the frame reports it.
+    pub fn of(status: ResumeStatus) -> Self {
+        match status {
+            ResumeStatus::Fresh => Self::Fresh,
+            ResumeStatus::Pending => Self::Pending,
+            ResumeStatus::Refused => Self::Refused,
+            ResumeStatus::Resumed => Self::Resumed,
+            ResumeStatus::Restarted => Self::Restarted,
+            ResumeStatus::Complete => Self::Complete,
         }
     }
 }

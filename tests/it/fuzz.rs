@@ -85,6 +85,9 @@ fn finite_and_in_contract(d: &Decoded) -> bool {
             } => east_m.is_finite() && north_m.is_finite() && sigma_m.is_finite() && sigma_m >= 0.0,
         },
         Decoded::Setpoint(s) => s.left_rad_s.is_finite() && s.right_rad_s.is_finite(),
+        Decoded::Progress(p) => {
+            p.progress_m.is_finite() && p.progress_m >= 0.0 && p.route_length_m.is_finite()
+        }
         Decoded::Command(_) | Decoded::Status(_) => true,
     }
 }

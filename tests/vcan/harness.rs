@@ -368,6 +368,13 @@ pub fn status_mode_of(f: &RawFrame) -> Option<StatusMode> {
     }
 }
 
+pub fn progress_of(f: &RawFrame) -> Option<benthic::wire::frame::MissionProgress> {
+    match codec().decode(f, Duration::ZERO) {
+        Ok(Decoded::Progress(p)) => Some(p),
+        _ => None,
+    }
+}
+
 /// The wheel speed an encoder frame reports.
 pub fn encoder_speed_of(f: &RawFrame) -> Option<f64> {
     match codec().decode(f, Duration::ZERO) {

@@ -159,11 +159,19 @@ fn a_run_recording_over_vcan_replays_bit_exact() {
             assert_eq!(v["final_mode"], "done");
             // The candump log written beside it has every frame the supervisor saw and sent.
             let lines = parse_log(&std::fs::read_to_string(&log).expect("log")).expect("parses");
-            let setpoints = lines.iter().filter(|l| l.frame.id == 0x020).count() as u64;
-            assert_eq!(setpoints, ticks);
+            let count_id = |id| lines.iter().filter(|l| l.frame.id == id).count() as u64;
+            assert_eq!(count_id(0x020), ticks);
+            // MissionProgress once a second of run clock (here one per 1 s tick): the run keeps
+            // its mission (its own state directory).
+            let progress = count_id(0x201);
+            let run_s = rs["clock_s"].as_f64().expect("run clock");
+            assert!(
+                (progress as f64 - run_s).abs() <= 2.0,
+                "{progress} progress frames in {run_s:.1} s"
+            );
             assert_eq!(
                 lines.len() as u64,
-                v["rx_frames"].as_u64().expect("rx") + 2 * ticks
+                v["rx_frames"].as_u64().expect("rx") + 2 * ticks + progress
             );
         },
     );

@@ -6,7 +6,7 @@
 
 use crate::harness::*;
 use crate::stall::timed;
-use benthic::wire::frame::StatusMode;
+use benthic::wire::frame::{ResumeState, StatusMode};
 use benthic::wire::values::ModeRequest;
 use serde_json::Value;
 use std::time::{Duration, Instant};
@@ -160,6 +160,20 @@ fn a_supervisor_killed_ten_times_resumes_each_time_and_never_drives_back() {
                         .filter_map(|s| status_mode_of(&s.frame))
                         .all(|mode| mode == StatusMode::Standby)),
                     "kill {i}: the restarted supervisor started without Resume"
+                );
+                // ... and shows the surface where it would resume from.
+                let pending = sniff.scan(|v| {
+                    v[first..m]
+                        .iter()
+                        .filter_map(|s| progress_of(&s.frame))
+                        .collect::<Vec<_>>()
+                });
+                assert!(
+                    !pending.is_empty()
+                        && pending.iter().all(|p| p.resume == ResumeState::Pending
+                            && (p.progress_m - progress(&at_kill)).abs() <= 0.05),
+                    "kill {i}: MissionProgress before Resume {pending:?}, saved {:.2} m",
+                    progress(&at_kill)
                 );
                 command_until(
                     &surface,

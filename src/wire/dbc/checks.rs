@@ -4,7 +4,7 @@
 
 use super::{DbcError, MessageKind, MessageSpec};
 use crate::wire::signal::SignalSpec;
-use crate::wire::values::{FaultBits, ModeRequest, StatusMode};
+use crate::wire::values::{FaultBits, ModeRequest, ResumeState, StatusMode};
 use can_dbc::{Dbc, MessageId};
 
 fn raw_shape(s: &SignalSpec, len: u8, max: i64) -> bool {
@@ -102,10 +102,15 @@ pub(super) fn check_value_tables(
         .iter()
         .map(|(bit, name)| (i64::from(bit.bits()), *name))
         .collect();
+    let resume: Vec<(i64, &'static str)> = ResumeState::ALL
+        .iter()
+        .map(|m| (*m as i64, m.dbc_name()))
+        .collect();
     let tables = [
         (MessageKind::SurfaceCommand, "ModeRequest", modes),
         (MessageKind::SupervisorStatus, "Mode", status),
         (MessageKind::SupervisorStatus, "Faults", faults),
+        (MessageKind::MissionProgress, "ResumeState", resume),
     ];
     for (kind, signal, expected) in tables {
         let Some(spec) = specs.iter().find(|s| s.kind == kind) else {

@@ -44,6 +44,13 @@ fn message_table_ids_dlc_cycle_times() {
             ms(100),
             "SUPERVISOR",
         ),
+        (
+            MessageKind::MissionProgress,
+            0x201,
+            8,
+            ms(1000),
+            "SUPERVISOR",
+        ),
     ];
     for (kind, id, dlc, cycle, tx) in want {
         let m = c.message(kind);
@@ -107,7 +114,7 @@ fn every_message_and_signal_is_commented_and_nodes_are_declared() {
             "MOTOR"
         ]
     );
-    assert_eq!(dbc.messages.len(), 8);
+    assert_eq!(dbc.messages.len(), 9);
     for m in &dbc.messages {
         let c = dbc.message_comment(m.id).unwrap_or("");
         assert!(c.len() > 10, "{} lacks a comment", m.name);

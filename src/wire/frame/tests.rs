@@ -421,7 +421,7 @@ fn wrong_dlc_and_unknown_ids_are_rejected() {
             );
         }
     }
-    for id in [0x000, 0x011, 0x102, 0x121, 0x201, 0x7FF, 0xFFFF] {
+    for id in [0x000, 0x011, 0x102, 0x121, 0x202, 0x7FF, 0xFFFF] {
         let f = RawFrame {
             id,
             data: [0; 8],
@@ -433,7 +433,7 @@ fn wrong_dlc_and_unknown_ids_are_rejected() {
         );
     }
     let st = c.stats();
-    assert_eq!((st.wrong_dlc, st.unknown_id, st.decoded), (24, 7, 0));
+    assert_eq!((st.wrong_dlc, st.unknown_id, st.decoded), (27, 7, 0));
     assert_eq!(RawFrame::new(0x800, &[]), None);
     assert_eq!(RawFrame::new(0x10, &[0; 9]), None);
 }
