@@ -27,7 +27,10 @@ cd fuzz
 san=${FUZZ_SANITIZER:-address}
 cargo fuzz build -O -s "$san"
 if $build_only; then exit 0; fi
-for t in "${targets[@]}"; do
+# Each target is one process on one core: as many at once as the machine has cores (the build
+# above is done, so the runs only read it).
+run_target() {
+  local t=$1 log runs
   mkdir -p "corpus/$t"
   if [ -d "seeds/$t" ]; then cp -n seeds/"$t"/* "corpus/$t/" 2>/dev/null || true; fi
   log=$(mktemp)
@@ -37,9 +40,26 @@ for t in "${targets[@]}"; do
     grep -m3 -E "panicked at|^thread '" -A2 "$log" >&2 || true
     tail -40 "$log" >&2
     echo "scripts/fuzz.sh: $t FAILED (crash input in fuzz/artifacts/$t/)" >&2
-    exit 1
+    rm -f "$log"
+    return 1
   fi
   runs=$(sed -n 's/^stat::number_of_executed_units: *//p' "$log" | tail -1)
   echo "fuzz $t: ${runs:-?} executions in ${secs} s, no crash"
   rm -f "$log"
+}
+jobs_max=$(nproc 2>/dev/null || echo 1)
+pids=()
+failed=0
+for t in "${targets[@]}"; do
+  run_target "$t" &
+  pids+=($!)
+  if [ ${#pids[@]} -ge "$jobs_max" ]; then
+    wait "${pids[0]}" || failed=1
+    pids=("${pids[@]:1}")
+  fi
 done
+for p in "${pids[@]}"; do wait "$p" || failed=1; done
+if [ "$failed" -ne 0 ]; then
+  echo "scripts/fuzz.sh: a target FAILED (above)" >&2
+  exit 1
+fi

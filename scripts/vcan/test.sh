@@ -3,12 +3,12 @@
 # as two processes on kernel vcan) on real kernel CAN:
 #   - natively when this host can create a vcan interface (root and the vcan module: a vehicle
 #     computer, a laptop after `modprobe vcan`);
-#   - otherwise inside User-Mode-Linux guests (scripts/vcan/uml-run.sh; the test binary is
-#     built here, on the host, and only run in the guest): two side by side when the host has
-#     two idle CPUs (the long soak and restart tests in one), one otherwise.
+#   - otherwise inside a User-Mode-Linux guest (scripts/vcan/uml-run.sh; the test binary is
+#     built here, on the host, and only run in the guest); BENTHIC_VCAN_GUESTS=2 runs the long
+#     soak and restart tests in a second guest beside it (see below).
 # It FAILS when neither works; BENTHIC_SKIP_VCAN=1 skips it explicitly (e.g. on a laptop).
 # Extra arguments go to the test binary (e.g. a test name filter; one guest then). The output is
-# kept in target/vcan-test.log (and target/vcan-test-long.log for the second guest); at the end a
+# kept in target/vcan-test.log (and target/vcan-test-long.log for a second guest); at the end a
 # failed run says which failures were ENVIRONMENT ERRORs
 # (the machine stalled beyond a test's tolerance in every attempt: tests/vcan/stall.rs) and
 # which were benthic's.
@@ -65,19 +65,6 @@ run_suite() {
   return "$rc"
 }
 
-# Idle CPUs of this host over one second (from /proc/stat), rounded down.
-idle_cpus() {
-  local a b
-  a=($(head -n 1 /proc/stat))
-  sleep 1
-  b=($(head -n 1 /proc/stat))
-  local total=0 i
-  for i in 1 2 3 4 5 6 7 8; do total=$((total + ${b[$i]} - ${a[$i]})); done
-  local idle=$((${b[4]} + ${b[5]} - ${a[4]} - ${a[5]}))
-  [ "$total" -gt 0 ] || { echo 0; return; }
-  echo $(((idle * $(nproc) + total / 10) / total))
-}
-
 probe=bvcanprobe$$
 probe=${probe:0:15}
 if ip link add dev "$probe" type vcan 2>/dev/null; then
@@ -96,15 +83,13 @@ fi
 runner=("$PWD/scripts/vcan/uml-run.sh")
 scripts/vcan/selftest.sh
 
-# A guest has one CPU. With two idle CPUs, two guests run side by side: the soak and the restart
-# test (the longest, ~9 min between them) in one, the rest in the other, which halves the suite's
-# wall time. On a busy host (a compile beside the suite), or with a filter given, one guest runs
-# everything in turn. BENTHIC_VCAN_GUESTS=1|2 overrides the choice.
-guests=${BENTHIC_VCAN_GUESTS:-}
-if [ -z "$guests" ]; then
-  guests=1
-  if [ $# -eq 0 ] && [ "$(idle_cpus)" -ge 2 ]; then guests=2; fi
-fi
+# A guest has one CPU, and one guest runs the whole suite in turn: measured on this project's CI
+# kind of machine, two guests side by side (BENTHIC_VCAN_GUESTS=2: the soak and the restart test
+# in one, the rest in the other) halve the wall time on a quiet host (1000 -> 540 s) but leave the
+# host no slack: in a fresh-clone .ci/run the replay tests lost 30-40 % of their time to late
+# wake-ups (5-8 % alone) and the soak at x10 missed 588 deadlines. Opt in where the host has
+# cores to spare; a filter given runs in one guest.
+guests=${BENTHIC_VCAN_GUESTS:-1}
 if [ "$guests" -lt 2 ] || [ $# -gt 0 ]; then
   echo "scripts/vcan/test.sh: one guest" >&2
   run_suite live "$log" "${args[@]}"
