@@ -276,11 +276,12 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 TEN_HZ_30S,
                 &["--candump", &orig.display().to_string()],
             );
-            // The vehicle's side only: the inputs the supervisor received.
+            // The vehicle's side only: the inputs the supervisor received (not its setpoints,
+            // status or mission progress).
             let text = std::fs::read_to_string(&orig).expect("log");
             let inputs: String = text
                 .lines()
-                .filter(|l| !l.contains(" 020#") && !l.contains(" 200#"))
+                .filter(|l| [" 020#", " 200#", " 201#"].iter().all(|id| !l.contains(id)))
                 .map(|l| format!("{l}\n"))
                 .collect();
             let input_log = d.path().join("inputs.log");
