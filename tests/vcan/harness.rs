@@ -106,11 +106,15 @@ impl Proc {
     /// As [`Self::spawn`] with `RUST_LOG=rust_log`: long runs whose warnings could fill the
     /// stderr pipe (read only at the end) use "error".
     pub fn spawn_logging(what: &'static str, args: &[String], rust_log: &str) -> Self {
-        let child = Command::new(BIN)
-            .args(hermetic(args))
+        let mut cmd = Command::new(BIN);
+        cmd.args(hermetic(args))
             .env("RUST_LOG", rust_log)
             .stdout(Stdio::piped())
-            .stderr(Stdio::piped())
+            .stderr(Stdio::piped());
+        if let Some(prio) = args.first().and_then(|a| realtime_priority(a)) {
+            with_realtime(&mut cmd, prio);
+        }
+        let child = cmd
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start {BIN}: {e}"));
         Self {
@@ -155,7 +159,12 @@ impl Proc {
         }
         let out = child.wait_with_output().expect("output");
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "{} failed: {stderr}", self.what);
+        assert!(
+            out.status.success(),
+            "{} failed ({}): {stderr}",
+            self.what,
+            out.status
+        );
         serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
             panic!(
                 "{}: no JSON summary ({e}); stdout {:?}; stderr:\n{stderr}",
@@ -190,6 +199,82 @@ impl Drop for Proc {
         } else {
             let _ = c.wait();
         }
+    }
+}
+
+/// The scheduling a `benthic` subcommand gets here: the supervisor as systemd/benthic.service
+/// starts it (SCHED_FIFO 50, reset on fork: only its control-loop thread), the vehicle
+/// simulator just below it, since it stands for the vehicle's own controllers and sensors on
+/// computers of their own. Everything else the tests start (replays, injectors, canplayer, the
+/// test itself) is an ordinary process and takes what those two leave, as the flood's sender
+/// (SCHED_IDLE) does. Without this the one-CPU guest shares its time fairly between the
+/// supervisor and whatever else is runnable, and a tick waits behind them for hundreds of ms:
+/// a test of the host's scheduler, not of benthic.
+fn realtime_priority(subcommand: &str) -> Option<i32> {
+    match subcommand {
+        "run" => Some(50),
+        "vehicle-sim" => Some(49),
+        _ => None,
+    }
+}
+
+/// Whether this test process may hand out SCHED_FIFO (root in the guest; natively it needs
+/// CAP_SYS_NICE or an RLIMIT_RTPRIO of 50): said once when it may not.
+fn realtime_permitted() -> bool {
+    static OK: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *OK.get_or_init(|| {
+        let mut lim = libc::rlimit {
+            rlim_cur: 0,
+            rlim_max: 0,
+        };
+        // SAFETY: plain syscalls with valid out-parameters.
+        let ok = unsafe {
+            libc::geteuid() == 0
+                || (libc::getrlimit(libc::RLIMIT_RTPRIO, &mut lim) == 0 && lim.rlim_cur >= 50)
+        };
+        if !ok {
+            eprintln!(
+                "vcan harness: no real-time scheduling here (not root, RLIMIT_RTPRIO < 50): the \
+                 supervisor and the vehicle run as ordinary processes, unlike on the vehicle"
+            );
+        }
+        ok
+    })
+}
+
+/// sched(7); not in the libc crate.
+const SCHED_RESET_ON_FORK: libc::c_int = 0x4000_0000;
+
+/// SCHED_FIFO `prio` with SCHED_RESET_ON_FORK, as the unit's CPUSchedulingPolicy=fifo and
+/// CPUSchedulingResetOnFork=yes, set in the child before exec (so the process starts with it,
+/// as under systemd); natively also the unit's LimitRTTIME=1s. Not in the User-Mode-Linux
+/// guest: its kernel does not reset a task's real-time budget when the task sleeps (a
+/// FIFO-50 python loop of 1 ms sleeps gets SIGXCPU within seconds there, and lives on the
+/// host kernel), so the limit would kill any real-time process that runs for a while.
+fn with_realtime(cmd: &mut Command, prio: i32) {
+    use std::os::unix::process::CommandExt;
+    if !realtime_permitted() {
+        return;
+    }
+    let rttime_limit = std::env::var_os("BENTHIC_IN_GUEST").is_none();
+    // SAFETY: the closure runs in the forked child before exec and calls only async-signal-safe
+    // syscalls on its own stack values.
+    unsafe {
+        cmd.pre_exec(move || {
+            let lim = libc::rlimit {
+                rlim_cur: 1_000_000,
+                rlim_max: libc::RLIM_INFINITY,
+            };
+            let p = libc::sched_param {
+                sched_priority: prio,
+            };
+            if (rttime_limit && libc::setrlimit(libc::RLIMIT_RTTIME, &lim) != 0)
+                || libc::sched_setscheduler(0, libc::SCHED_FIFO | SCHED_RESET_ON_FORK, &p) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
     }
 }
 

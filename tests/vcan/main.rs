@@ -183,13 +183,15 @@ fn latency_encoder_to_setpoint_over_1000_ticks() {
         Duration::from_millis(500),
         || {
             let _vcan = Vcan::new("bvcan2");
-            // Real time: latency is a wall-time figure, and in the guest the solver needs the full
-            // budget (every clock read costs ~20 us under User-Mode Linux).
-            let k = "1";
+            // Latency is a wall-time figure, and at x2 (a 50 ms wall period; the solver's wall
+            // budget halves with it, its p99 in the guest is ~5 ms) the 1000 ticks take 50 s
+            // instead of 100 s of the suite. The run is at real-time priority as on the vehicle
+            // (harness.rs), so a tick waits for no other process in the guest.
+            let k = "2";
             let safety = relaxed_safety();
             let (run, vehicle) = loop_10hz("bvcan2", k, Some(&safety), &["--exit-on-done"]);
             // The run is told to stop by its vehicle's end: signal it once the vehicle saw Done.
-            let v = vehicle.json(Duration::from_secs(120));
+            let v = vehicle.json(Duration::from_secs(90));
             run.signal("-TERM");
             let r = run.json(Duration::from_secs(10));
             let l = &r["latency"];

@@ -1,7 +1,7 @@
-//! Recording and replay on kernel vcan: a `benthic run` recording replays bit-exact; a candump
-//! log of a closed loop played with can-utils' `canplayer` while a second `benthic run` listens
-//! gives the same setpoints (tolerance below); a real `candump -l` capture is read by
-//! `benthic replay`; `replay --onto` plays a recording's inputs with their original timing.
+//! Recording and replay on kernel vcan: a `benthic run` recording replays bit-exact and a real
+//! `candump -l` capture of the same loop is read by `benthic replay`; a candump log of a closed
+//! loop played with can-utils' `canplayer` while a second `benthic run` listens gives the same
+//! setpoints (tolerance below); `replay --onto` plays a recording's inputs with their timing.
 
 use crate::harness::*;
 use crate::stall::timed;
@@ -88,26 +88,18 @@ fn closed_loop_with(
     (rs, vs)
 }
 
-/// The time scale of the recorded Case 1 closed loops.
+/// The time scale of the recorded Case 1 closed loop (1 Hz, 100 cycles, to the end, as the
+/// closed-loop test): a 500 ms wall period, so that the guest's ordinary stalls of tens of ms
+/// stay far from its deadline and from the relaxed 1 s (500 ms wall) sensor timeouts.
 const RECORDED_K: &str = "2";
 
-/// Case 1 (1 Hz, 100 cycles) at ×2, to the end (as the closed-loop test): a 500 ms wall period,
-/// so that the guest's ordinary stalls of tens of ms stay far from its deadline and from the
-/// relaxed 1 s (500 ms wall) sensor timeouts.
-fn recorded_loop(iface: &str, rec: &[&str]) -> (Value, Value) {
-    let (rs, vs) = closed_loop(
-        iface,
-        &["--time-scale", RECORDED_K, "--max-duration-s", "300"],
-        rec,
-    );
-    assert_eq!(rs["final_mode"], "done", "{rs}");
-    (rs, vs)
-}
-
+/// One closed loop serves two checks (a Case 1 loop is the suite's costliest part): the
+/// supervisor's own recording replays bit-exact, and a real `candump -l` capture of the same
+/// bus, taken beside it, is read by `benthic replay`.
 #[test]
-fn a_run_recording_over_vcan_replays_bit_exact() {
+fn a_closed_loop_recorded_by_run_replays_bit_exact_and_its_candump_l_capture_replays() {
     timed(
-        "a_run_recording_over_vcan_replays_bit_exact",
+        "a_closed_loop_recorded_by_run_replays_bit_exact_and_its_candump_l_capture_replays",
         Duration::from_millis(200),
         || {
             let _v = Vcan::new("bvcan8");
@@ -115,6 +107,9 @@ fn a_run_recording_over_vcan_replays_bit_exact() {
             let mcap = d.path().join("run.mcap");
             let log = d.path().join("run.log");
             let vmcap = d.path().join("vehicle.mcap");
+            let capture_dir = d.path().join("capture");
+            std::fs::create_dir(&capture_dir).expect("capture dir");
+            let dump = CandumpL::start("bvcan8", &capture_dir);
             let (rs, vs) = closed_loop_with(
                 "bvcan8",
                 &["--time-scale", RECORDED_K, "--max-duration-s", "300"],
@@ -126,55 +121,153 @@ fn a_run_recording_over_vcan_replays_bit_exact() {
                 ],
                 &["--record", &vmcap.display().to_string()],
             );
+            let capture = dump.finish();
             assert_eq!(rs["final_mode"], "done", "{rs}");
-            let ticks = rs["ticks"].as_u64().expect("ticks");
-            assert_eq!(rs["record"]["ticks"].as_u64(), Some(ticks));
-            assert_eq!(rs["record"]["errors"], 0);
-            // The vehicle's recording: the setpoints and status it received, its sensor frames, truth.
-            assert_eq!(vs["record"]["errors"], 0, "{vs}");
-            let vbuf = std::fs::read(&vmcap).expect("vehicle recording");
-            let vscan = mcap_log::scan(&vbuf, &vmcap).expect("scan");
-            assert!(vscan.loss.is_none());
-            assert_eq!(vscan.metadata[0].metadata["node"], "vehicle");
-            let count = |topic: &str| {
-                vscan
-                    .messages
-                    .iter()
-                    .filter(|m| vscan.channels[&m.channel_id].topic == topic)
-                    .count()
-            };
-            assert!(
-                count("/can/rx") as u64 >= 2 * ticks - 4,
-                "setpoint + status per tick"
-            );
-            assert!(count("/can/tx") > 100 * 150 && count("/truth/pose") > 100 * 9);
-            let v = replay_json(&["replay", &mcap.display().to_string(), "--check", "--json"]);
-            eprintln!(
-                "run over vcan: {ticks} ticks recorded; replay {:.1} s of log in {:.3} s; check {}",
-                v["duration_s"], v["wall_s"], v["check"]
-            );
-            assert_eq!(v["check"]["passed"], true, "{v}");
-            assert_eq!(v["check"]["mode"], "bit_exact");
-            assert_eq!(v["check"]["setpoints_identical"].as_u64(), Some(ticks));
-            assert_eq!(v["final_mode"], "done");
-            // The candump log written beside it has every frame the supervisor saw and sent.
-            let lines = parse_log(&std::fs::read_to_string(&log).expect("log")).expect("parses");
-            let count_id = |id| lines.iter().filter(|l| l.frame.id == id).count() as u64;
-            assert_eq!(count_id(0x020), ticks);
-            // MissionProgress once a second of run clock (here one per 1 s tick): the run keeps
-            // its mission (its own state directory).
-            let progress = count_id(0x201);
-            let run_s = rs["clock_s"].as_f64().expect("run clock");
-            assert!(
-                (progress as f64 - run_s).abs() <= 2.0,
-                "{progress} progress frames in {run_s:.1} s"
-            );
-            assert_eq!(
-                lines.len() as u64,
-                v["rx_frames"].as_u64().expect("rx") + 2 * ticks + progress
-            );
+            check_run_recording(&rs, &vs, &mcap, &log, &vmcap);
+            check_candump_capture(&rs, &capture);
         },
     );
+}
+
+/// `candump -l IFACE` writing its candump-*.log into a directory of its own.
+struct CandumpL {
+    child: std::process::Child,
+    dir: std::path::PathBuf,
+}
+
+impl CandumpL {
+    fn start(iface: &str, dir: &Path) -> Self {
+        let child = Command::new("candump")
+            .args(["-l", iface])
+            .current_dir(dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("candump (Debian can-utils) must be installed");
+        std::thread::sleep(Duration::from_millis(200));
+        Self {
+            child,
+            dir: dir.to_path_buf(),
+        }
+    }
+
+    /// Stops it (SIGINT, as a user would) and returns the log it wrote.
+    fn finish(mut self) -> std::path::PathBuf {
+        std::thread::sleep(Duration::from_millis(200));
+        let _ = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status();
+        let _ = self.child.wait();
+        std::fs::read_dir(&self.dir)
+            .expect("dir")
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .find(|p| p.extension().is_some_and(|x| x == "log"))
+            .expect("candump -l wrote candump-*.log")
+    }
+}
+
+impl Drop for CandumpL {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The supervisor's MCAP recording replays bit-exact; the vehicle's recording and the
+/// supervisor's candump log have what they should.
+fn check_run_recording(rs: &Value, vs: &Value, mcap: &Path, log: &Path, vmcap: &Path) {
+    let ticks = rs["ticks"].as_u64().expect("ticks");
+    assert_eq!(rs["record"]["ticks"].as_u64(), Some(ticks));
+    assert_eq!(rs["record"]["errors"], 0);
+    // The vehicle's recording: the setpoints and status it received, its sensor frames, truth.
+    assert_eq!(vs["record"]["errors"], 0, "{vs}");
+    let vbuf = std::fs::read(vmcap).expect("vehicle recording");
+    let vscan = mcap_log::scan(&vbuf, vmcap).expect("scan");
+    assert!(vscan.loss.is_none());
+    assert_eq!(vscan.metadata[0].metadata["node"], "vehicle");
+    let count = |topic: &str| {
+        vscan
+            .messages
+            .iter()
+            .filter(|m| vscan.channels[&m.channel_id].topic == topic)
+            .count()
+    };
+    assert!(
+        count("/can/rx") as u64 >= 2 * ticks - 4,
+        "setpoint + status per tick"
+    );
+    assert!(count("/can/tx") > 100 * 150 && count("/truth/pose") > 100 * 9);
+    let v = replay_json(&["replay", &mcap.display().to_string(), "--check", "--json"]);
+    eprintln!(
+        "run over vcan: {ticks} ticks recorded; replay {:.1} s of log in {:.3} s; check {}",
+        v["duration_s"], v["wall_s"], v["check"]
+    );
+    assert_eq!(v["check"]["passed"], true, "{v}");
+    assert_eq!(v["check"]["mode"], "bit_exact");
+    assert_eq!(v["check"]["setpoints_identical"].as_u64(), Some(ticks));
+    assert_eq!(v["final_mode"], "done");
+    // The candump log written beside it has every frame the supervisor saw and sent.
+    let lines = parse_log(&std::fs::read_to_string(log).expect("log")).expect("parses");
+    let count_id = |id| lines.iter().filter(|l| l.frame.id == id).count() as u64;
+    assert_eq!(count_id(0x020), ticks);
+    // MissionProgress once a second of run clock (here one per 1 s tick): the run keeps
+    // its mission (its own state directory).
+    let progress = count_id(0x201);
+    let run_s = rs["clock_s"].as_f64().expect("run clock");
+    assert!(
+        (progress as f64 - run_s).abs() <= 2.0,
+        "{progress} progress frames in {run_s:.1} s"
+    );
+    assert_eq!(
+        lines.len() as u64,
+        v["rx_frames"].as_u64().expect("rx") + 2 * ticks + progress
+    );
+}
+
+/// A `candump -l` capture of the closed loop that ran `rs` is read by `benthic replay`, its
+/// setpoints within tolerance of the inferred ticks.
+fn check_candump_capture(rs: &Value, log: &Path) {
+    let safety = relaxed_safety();
+    let v = replay_json_any(&[
+        "replay",
+        &log.display().to_string(),
+        // The capture's stamps are wall time: the loop's time scale maps them onto its
+        // clock.
+        "--time-scale",
+        RECORDED_K,
+        "--auto-start",
+        "--safety",
+        &safety,
+        "--check",
+        "--tolerance-rad-s",
+        "0.25",
+        "--json",
+    ]);
+    let c = &v["check"];
+    eprintln!(
+        "candump -l capture: {} ticks, {} input frames; setpoints within 0.25 rad/s {} of {}, max diff {}",
+        v["ticks"],
+        v["rx_frames"],
+        c["setpoints_within_tolerance"],
+        c["setpoints_compared"],
+        c["setpoint_max_diff_rad_s"]
+    );
+    assert_eq!(v["format"], "candump");
+    let ticks = rs["ticks"].as_u64().expect("ticks");
+    assert!(
+        v["ticks"].as_u64().expect("ticks").abs_diff(ticks) <= 2,
+        "{v}"
+    );
+    assert!(v["rx_frames"].as_u64().expect("rx") > 100 * 150, "{v}");
+    // The capture's setpoints are stamped when they reached the bus, a step's compute (×2)
+    // after their tick: the inferred ticks are late and can see an encoder frame more than the
+    // original ticks did. Measured: 112 of 112 within 0.25 rad/s, max 0.134 rad/s.
+    assert_eq!(c["setpoints_compared"], v["ticks"]);
+    let within = c["setpoints_within_tolerance"].as_f64().expect("n");
+    let compared = c["setpoints_compared"].as_f64().expect("n");
+    assert!(within >= 0.95 * compared, "{c}");
+    assert_eq!(v["final_mode"], "done", "{v}");
 }
 
 /// Setpoints of a candump log replayed by canplayer onto a second interface, with a second
@@ -322,78 +415,6 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 cmean > MEAN_TOL_RAD_S,
                 "a listener without the correction is within the mean tolerance ({cmean} <= {MEAN_TOL_RAD_S} rad/s): the check cannot see it"
             );
-        },
-    );
-}
-
-#[test]
-fn a_candump_l_capture_of_a_closed_loop_is_read_by_benthic_replay() {
-    timed(
-        "a_candump_l_capture_of_a_closed_loop_is_read_by_benthic_replay",
-        Duration::from_millis(200),
-        || {
-            let _v = Vcan::new("bvcan11");
-            let d = dir();
-            let mut dump = Command::new("candump")
-                .args(["-l", "bvcan11"])
-                .current_dir(d.path())
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .expect("candump (Debian can-utils) must be installed");
-            std::thread::sleep(Duration::from_millis(200));
-            let (rs, _) = recorded_loop("bvcan11", &[]);
-            std::thread::sleep(Duration::from_millis(200));
-            let _ = Command::new("kill")
-                .args(["-INT", &dump.id().to_string()])
-                .status();
-            let _ = dump.wait();
-            let log = std::fs::read_dir(d.path())
-                .expect("dir")
-                .filter_map(Result::ok)
-                .map(|e| e.path())
-                .find(|p| p.extension().is_some_and(|x| x == "log"))
-                .expect("candump -l wrote candump-*.log");
-            let safety = relaxed_safety();
-            let v = replay_json_any(&[
-                "replay",
-                &log.display().to_string(),
-                // The capture's stamps are wall time: the loop's time scale maps them onto its
-                // clock.
-                "--time-scale",
-                RECORDED_K,
-                "--auto-start",
-                "--safety",
-                &safety,
-                "--check",
-                "--tolerance-rad-s",
-                "0.25",
-                "--json",
-            ]);
-            let c = &v["check"];
-            eprintln!(
-                "candump -l capture: {} ticks, {} input frames; setpoints within 0.25 rad/s {} of {}, max diff {}",
-                v["ticks"],
-                v["rx_frames"],
-                c["setpoints_within_tolerance"],
-                c["setpoints_compared"],
-                c["setpoint_max_diff_rad_s"]
-            );
-            assert_eq!(v["format"], "candump");
-            let ticks = rs["ticks"].as_u64().expect("ticks");
-            assert!(
-                v["ticks"].as_u64().expect("ticks").abs_diff(ticks) <= 2,
-                "{v}"
-            );
-            assert!(v["rx_frames"].as_u64().expect("rx") > 100 * 150, "{v}");
-            // The capture's setpoints are stamped when they reached the bus, a step's compute (×2)
-            // after their tick: the inferred ticks are late and can see an encoder frame more than the
-            // original ticks did. Measured: 112 of 112 within 0.25 rad/s, max 0.134 rad/s.
-            assert_eq!(c["setpoints_compared"], v["ticks"]);
-            let within = c["setpoints_within_tolerance"].as_f64().expect("n");
-            let compared = c["setpoints_compared"].as_f64().expect("n");
-            assert!(within >= 0.95 * compared, "{c}");
-            assert_eq!(v["final_mode"], "done", "{v}");
         },
     );
 }

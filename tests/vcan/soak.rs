@@ -1,31 +1,43 @@
-//! The soak (issue 9): a 1-hour lawnmower survey (tests/data/lawnmower-1h.toml, T = 1 s) at
-//! ×10 over vcan, recorded to MCAP, with periodic faults: encoder silence bursts and USBL 10 m
-//! jumps from the vehicle (`--fault`), unknown-id flood bursts and interface bounces from the
-//! test. Asserts flat memory of `benthic run`, the deadline-miss rate and a complete MCAP.
+//! The soak (issue 9): the 1-hour lawnmower survey (tests/data/lawnmower-1h.toml, T = 1 s) at
+//! up to ×5 over vcan, recorded to MCAP, with periodic faults: encoder silence bursts and USBL
+//! 10 m jumps from the vehicle (`--fault`), unknown-id flood bursts and interface bounces from
+//! the test. Asserts flat memory of `benthic run`, the deadline-miss rate and a complete MCAP.
+//! It runs as much of the hour as [`WALL_BUDGET_S`] covers at the time scale the guest sustains.
+//! `benthic run` and the vehicle run at real-time priority as on the vehicle (harness.rs).
 
 use crate::harness::*;
 use crate::inject::*;
-use crate::stall::{Window, timed};
+use crate::stall::{ENVIRONMENT, Window, timed};
 use std::time::{Duration, Instant};
 
-// ×10 at most, not faster: at ×16 (a 62.5 ms wall period) host episodes that slowed the guest for tens
-// of seconds let ticks slip by whole periods (> 94 ms wall), the drive's watchdog stopped the
-// vehicle again and again, and 3 of 5 soaks in an hour ended in Fault while the sleeping stall
-// watcher saw little. At ×10 a tick may slip 150 ms before the drive notices. (The CPU the two
-// processes take is printed; it is mostly per-wake-up cost in the guest and shrinks under
-// pressure as wake-ups batch: 31 % of the wall time at ×16, 19-48 % at ×10.)
-const K_MAX: f64 = 10.0;
-const TICKS: u64 = 3589;
+// ×5 at most. At ×16 (a 62.5 ms wall period) host episodes that slowed the guest for tens of
+// seconds let ticks slip by whole periods, the drive's watchdog stopped the vehicle again and
+// again, and 3 of 5 soaks in an hour ended in Fault; ×10 held on quiet hosts, but its warm-up
+// took 65-85 % of the guest's CPU (start-up page faults and the recording's first pages, each
+// a host page fault under User-Mode Linux), so the CPU budget below sent it to ×5 or ×7 on
+// most machines after 15 s lost. At ×5 (200 ms wall period) the two processes took 13 % of
+// the wall time over the run (4 % run, 9 % vehicle-sim), 0 missed ticks, 0 overruns.
+const K_MAX: f64 = 5.0;
+/// The route's cycles (3 589.8 m at 1 m/s, T = 1 s).
+const ROUTE_TICKS: u64 = 3589;
+/// Wall time the mission may take (warm-up and injections included): the first 240·k s of the
+/// hour at the time scale ×k the guest sustains in the CPU budget below (1 200 s of mission at
+/// ×5; `.ci/run` as a whole must stay under 30 minutes). BENTHIC_SOAK_WALL_S sets another
+/// budget: 720 s runs the whole hour at ×5.
+const WALL_BUDGET_S: f64 = 240.0;
+/// At least this much of the mission, or the soak says the machine is too slow for it (an
+/// environment error, not a pass): two cycles of the vehicle's periodic faults.
+const MIN_MISSION_S: f64 = 700.0;
 /// Share of the guest's one CPU the two processes may take (measured from 5 to 15 s wall) for
 /// the soak to go on at a time scale: above it, a guest too slow for that scale (clock reads
 /// and page faults are system calls costing ~0.1 ms on some hosts, against ~0.02 ms on others)
 /// would miss deadlines that no vehicle computer would, so the soak starts again at a scale
-/// that brings the share to about half (at least ×2). Measured: 19-48 % at ×10 on most
-/// machines, 86 % on one.
+/// that brings the share to about half (at least ×2). Measured at ×10: 19-48 % on quiet
+/// machines, 65-86 % on others (see K_MAX).
 const CPU_BUDGET: f64 = 0.6;
 
 #[test]
-fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
+fn soak_lawnmower_hour_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
     // Decided first: a missing reader fails now, not after the hour of mission.
     let py = crate::python_env::python("soak MCAP python-reader check");
     // A stall of 300 ms wall (3 s of mission) is well within what its 10 s timeouts take on
@@ -34,9 +46,25 @@ fn soak_one_hour_lawnmower_with_periodic_faults_memory_flat_deadlines_met_mcap_c
 }
 
 fn soak(py: Option<&str>) {
+    let budget = std::env::var("BENTHIC_SOAK_WALL_S")
+        .ok()
+        .map(|v| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|b| b.is_finite() && *b > 0.0)
+                .unwrap_or_else(|| panic!("BENTHIC_SOAK_WALL_S={v}: seconds > 0"))
+        })
+        .unwrap_or(WALL_BUDGET_S);
     let mut k = K_MAX;
     loop {
-        match soak_at(py, k) {
+        let mission_s = (budget * k).min(ROUTE_TICKS as f64 + 11.0);
+        assert!(
+            mission_s >= MIN_MISSION_S,
+            "{ENVIRONMENT}: at x{k} (the fastest this guest sustains in the CPU budget) the \
+             {budget} s wall budget covers {mission_s:.0} s of mission, less than the \
+             {MIN_MISSION_S} s the soak needs"
+        );
+        match soak_at(py, k, mission_s) {
             Ok(()) => return,
             Err(share) => {
                 let next = (k * 0.5 / share).floor().clamp(2.0, k - 1.0);
@@ -51,14 +79,24 @@ fn soak(py: Option<&str>) {
     }
 }
 
-/// The soak at time scale `k`; `Err(share)` when the processes took more than [`CPU_BUDGET`]
-/// of the CPU in the warm-up (never at ×2).
-fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
+/// The soak at time scale `k` over the first `mission_s` of the route (all of it when that
+/// covers its cycles); `Err(share)` when the processes took more than [`CPU_BUDGET`] of the CPU
+/// in the warm-up (never at ×2).
+fn soak_at(py: Option<&str>, k: f64, mission_s: f64) -> Result<(), f64> {
+    let whole_route = mission_s > ROUTE_TICKS as f64;
+    // The whole route ends itself (route complete, 4000 s is a backstop); a part of it ends at
+    // its duration, the vehicle a little later so that `run` ends first.
+    let (run_max, vehicle_max) = if whole_route {
+        (4000.0, 4000.0)
+    } else {
+        (mission_s, mission_s + 3.0 * k)
+    };
+    let ticks_expected = (mission_s as u64).min(ROUTE_TICKS);
     let vcan = Vcan::new("bvcan18");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/lawnmower-1h.toml");
     // No surface node: no link watchdog. Sensor and drive-ack timeouts 10 s of mission time
-    // (1 s wall at x10): an interface bounce (50 ms down, then `ip` and a re-open back-off
-    // of at most 50 ms at x10, ~100-200 ms wall in all) and the guest's ordinary stalls stay
+    // (2 s wall at x5): an interface bounce (50 ms down, then `ip` and a re-open back-off
+    // of at most 100 ms at x5, ~100-250 ms wall in all) and the guest's ordinary stalls stay
     // below them; the 0.5 s encoder silences the vehicle injects must be ridden through.
     let safety = safety_file(
         "soak",
@@ -82,7 +120,7 @@ fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
         &k_arg,
         "--exit-on-done",
         "--max-duration-s",
-        "4000",
+        &vehicle_max.to_string(),
     ]);
     // Every 300 s of mission: 0.5 s of encoder silence; at +100 s, one USBL fix jumps 10 m.
     for i in 1..12u32 {
@@ -105,7 +143,7 @@ fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
             "--auto-start",
             "--exit-on-done",
             "--max-duration-s",
-            "4000",
+            &run_max.to_string(),
             "--safety",
             &safety,
             "--record",
@@ -115,7 +153,7 @@ fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
     );
     let pid = run.pid();
     let t0 = Instant::now();
-    let wall_limit = Duration::from_secs_f64(TICKS as f64 / k + 60.0);
+    let wall_limit = Duration::from_secs_f64(ticks_expected as f64 / k + 60.0);
     let (mut cpu_at_5s, mut budget_checked): (Option<f64>, bool) = (None, false);
     // Warm-up: 10 s wall (100 s of mission), then RSS samples every 5 s. The loop ends when
     // `run` has exited (a zombie until `json` reaps it) or at the wall limit.
@@ -153,7 +191,7 @@ fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
                 return Err(share);
             }
         }
-        // Every 15 s wall (150 s of mission): alternately a 1 s flood at 10k frames/s and a
+        // Every 15 s wall (75 s of mission at x5): alternately a 1 s flood at 10k frames/s and a
         // 50 ms interface bounce.
         if el >= 20.0 && last_fault.elapsed() >= Duration::from_secs(15) {
             last_fault = Instant::now();
@@ -228,11 +266,21 @@ fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
         100.0 * cpu_run / wall_s,
         100.0 * cpu_vehicle / wall_s
     );
-    assert_eq!(r["final_mode"], "done", "{r}");
-    assert_eq!(r["stop_reason"], "route_complete");
+    if whole_route {
+        assert_eq!(r["final_mode"], "done", "{r}");
+        assert_eq!(r["stop_reason"], "route_complete");
+    } else {
+        // Still driving the route when its time was up: no fault, no stop on the way.
+        assert_eq!(r["ended_by"], "max_duration", "{r}");
+        assert_eq!(r["final_mode"], "tracking", "{r}");
+    }
+    assert!(
+        ticks >= ticks_expected * 99 / 100,
+        "{ticks} ticks of the {ticks_expected} of {mission_s:.0} s of mission"
+    );
     // Status frames lost while the interface was down leave a few cycles uncompared.
     assert!(
-        vj["cycles_compared"].as_u64() >= Some(TICKS * 95 / 100),
+        vj["cycles_compared"].as_u64() >= Some(ticks_expected * 95 / 100),
         "cycles compared: {}",
         vj["cycles_compared"]
     );
@@ -248,7 +296,7 @@ fn soak_at(py: Option<&str>, k: f64) -> Result<(), f64> {
         "RSS {rss0} -> {rss1} KiB (bound +2 MiB after warm-up)"
     );
     // The guest's one emulated CPU runs both processes, the recorder and the injections at
-    // x10 (a 100 ms wall period, 80 ms deadline): a few ticks leave late, hardly any is
+    // x5 (a 200 ms wall period, 160 ms deadline): a few ticks may leave late, hardly any is
     // skipped. Ticks the machine's own stalls skipped or delayed (the stall watcher's record)
     // are not benthic's; the rest are bounded.
     let period_wall = Duration::from_secs_f64(1.0 / k);

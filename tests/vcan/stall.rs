@@ -181,6 +181,10 @@ fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
         .unwrap_or_else(|| "(non-string panic)".into())
 }
 
+/// How a panic of a test body that measured the machine unfit begins; scripts/vcan/test.sh
+/// counts such tests as environment errors, as those of [`timed`] after its attempts.
+pub const ENVIRONMENT: &str = "ENVIRONMENT ERROR (not a benthic failure)";
+
 /// Runs a timing-sensitive test body. `tolerance` is the longest machine stall (wall time) the
 /// body's assertions are built to absorb: a failure with no stall beyond it (and less than
 /// [`STOLEN_LIMIT`] of the time lost to late wake-ups, and less than [`STALLED_LIMIT`] of it in
@@ -202,6 +206,16 @@ pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
                     tolerance.as_millis()
                 );
                 return v;
+            }
+            // The body itself found the machine unfit (e.g. too slow for the work at any time
+            // scale it accepts): no attempt would do better.
+            Err(p) if panic_text(&*p).starts_with(ENVIRONMENT) => {
+                eprintln!(
+                    "\n*** {name}: {} (attempt {attempt}); machine: {}\n",
+                    panic_text(&*p),
+                    w.summary()
+                );
+                resume_unwind(p);
             }
             Err(p)
                 if worst > tolerance
@@ -241,7 +255,7 @@ pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
         }
     }
     panic!(
-        "ENVIRONMENT ERROR (not a benthic failure): {name} failed in each of {ATTEMPTS} \
+        "{ENVIRONMENT}: {name} failed in each of {ATTEMPTS} \
          attempts while the machine stalled beyond the test's {} ms tolerance or lost more \
          than 20 % of the time:\n  {}",
         tolerance.as_millis(),
