@@ -58,7 +58,7 @@ run_suite() {
   set -e
   if [ "$rc" -ne 0 ]; then
     local failed env
-    failed=$(sed -n '/^failures:$/,/^test result/p' "$log" | grep -cE '^    [a-z_:]+$' || true)
+    failed=$(sed -n '/^failures:$/,/^test result/p' "$log" | grep -cE '^    [a-z0-9_:]+$' || true)
     env=$(grep -c '^ENVIRONMENT ERROR (not a benthic failure)' "$log" || true)
     echo "scripts/vcan/test.sh: FAILED (exit $rc): $failed test(s) failed, $env of them ENVIRONMENT ERRORs (the machine stalled beyond the test's tolerance in every attempt, or measured itself too slow for it; not benthic); the rest are benthic failures. Log: $log" >&2
   fi

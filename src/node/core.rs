@@ -8,8 +8,8 @@ use crate::safety::Mode;
 use crate::supervisor::{StampedCommand, StepOutput, Supervisor};
 use crate::wire::dbc::Codec;
 use crate::wire::frame::{
-    Decoded, FaultBits, MissionProgress, MotorSetpoint, RawFrame, ResumeState, StatusMode,
-    SupervisorStatus,
+    Decoded, FaultBits, FrameError, MissionProgress, MotorSetpoint, RawFrame, ResumeState,
+    StatusMode, SupervisorStatus,
 };
 use serde::Serialize;
 use std::time::Duration;
@@ -29,8 +29,13 @@ pub struct CoreStats {
     pub commands: u64,
     /// Ids outside the contract (not even handed to the codec).
     pub unknown_id: u64,
-    /// Rejected by the codec (DLC, CRC, range, value table, age).
+    /// Rejected by the codec (DLC, CRC, range, value table, an age after the send).
     pub rejected: u64,
+    /// Position fixes measured before this supervisor started (their age reaches back before
+    /// its epoch): well-formed, older than any estimator state, dropped. A supervisor that
+    /// starts or restarts on a bus whose INS and USBL already send sees them; they are not
+    /// bad input.
+    pub before_epoch: u64,
     /// Setpoint or status frames sent by another node: a second supervisor on the bus.
     pub foreign_supervisor: u64,
     pub encode_failures: u64,
@@ -151,6 +156,7 @@ impl RuntimeCore {
                 &mut self.stats.foreign_supervisor,
                 "setpoint/status frames from another node: is a second supervisor on the bus?",
             ),
+            Err(FrameError::ValidBeforeEpoch { .. }) => self.stats.before_epoch += 1,
             Err(_) => {
                 self.stats.rejected += 1;
                 if self.codec.estop_asserted(f) {

@@ -3,6 +3,7 @@
 use super::*;
 use crate::auth::{CommandKey, KeyRing, Signer, Verifier};
 use crate::correction::Calibration;
+use crate::inputs::SensorInput;
 use crate::node::inproc::InProcLoop;
 use crate::node::mission::{Mission, StartMode};
 use crate::node::observe::NoObserver;
@@ -175,6 +176,40 @@ fn unknown_ids_and_wrong_dlc_are_counted_and_ignored() {
     let foreign = l.sent[0];
     l.core_mut().on_frame(&foreign, now);
     assert_eq!(l.core().stats().foreign_supervisor, 1);
+}
+
+/// A supervisor (re)started on a bus whose USBL already sends: the first fix it hears was
+/// measured before it started. Dropped and counted apart, not a rejected (bad) frame: no
+/// FRAME_REJECTS fault, the loop tracks on.
+#[test]
+fn a_fix_measured_before_the_supervisor_started_is_dropped_not_rejected() {
+    let mut l = rig(None, SafetyConfig::unattended());
+    l.ticks(2);
+    let now = l.now();
+    let fix = SensorInput::UsblFix {
+        east_m: 0.0,
+        north_m: 0.0,
+        sigma_m: 1.5,
+        valid_at: Duration::ZERO,
+    };
+    // Sent with an age of now + 3 s: received at `now`, it was valid 3 s before the epoch.
+    let sent_at = now + Duration::from_secs(3);
+    let f = l
+        .core()
+        .codec()
+        .encode_sensor(&fix, sent_at)
+        .expect("encodes");
+    l.core_mut().on_frame(&f, now);
+    let t = l.ticks(1).remove(0);
+    let st = l.core().stats();
+    assert_eq!((st.before_epoch, st.rejected), (1, 0));
+    let c = l.core().codec().stats();
+    assert_eq!((c.before_epoch, c.other), (1, 0));
+    assert_eq!(t.out.mode, Mode::Tracking);
+    match l.core().codec().decode(&t.status.expect("status"), now) {
+        Ok(Decoded::Status(s)) => assert!(!s.faults.contains(FaultBits::FRAME_REJECTS)),
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]

@@ -108,6 +108,7 @@ pub struct CodecCounts {
     pub bad_crc: u64,
     pub out_of_range: u64,
     pub other: u64,
+    pub before_epoch: u64,
     pub encode_rejected: u64,
 }
 
@@ -120,6 +121,7 @@ impl From<CodecStats> for CodecCounts {
             bad_crc: s.bad_crc,
             out_of_range: s.out_of_range,
             other: s.other,
+            before_epoch: s.before_epoch,
             encode_rejected: s.encode_rejected,
         }
     }

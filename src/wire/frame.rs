@@ -8,7 +8,8 @@
 //! or USBL node and the supervisor (whose epoch is the start of its run and restarts with it); the
 //! error it adds is the bus latency, under 1 ms at 500 kbit/s and this bus load, well below the
 //! age's 10 ms / 20 ms resolution. A frame whose age reaches back before the supervisor's epoch is
-//! rejected (`ValidBeforeEpoch`): `Duration` cannot be negative and no estimator state exists then.
+//! dropped (`ValidBeforeEpoch`, counted apart from the rejections): `Duration` cannot be negative
+//! and no estimator state exists then.
 //!
 //! Protection of MotorSetpoint: a 4-bit rolling counter and a CRC-8 (`crc.rs`) over the id and
 //! payload. [`Codec::decode`] checks DLC, then CRC, then every signal's range; the counter needs
@@ -191,6 +192,7 @@ pub(crate) struct Counters {
     bad_crc: AtomicU64,
     out_of_range: AtomicU64,
     other: AtomicU64,
+    before_epoch: AtomicU64,
     encode_rejected: AtomicU64,
     /// One "rejected CAN frame" warning per interval: a babbling node must not flood the log.
     reject_log: crate::ratelimit::SharedRateLimiter,
@@ -206,6 +208,9 @@ pub struct CodecStats {
     /// Raw values outside the DBC range and raw values missing from a value table.
     pub out_of_range: u64,
     pub other: u64,
+    /// Well-formed position fixes whose age reaches back before the supervisor's epoch (measured
+    /// before this run started): returned as errors, counted apart from the rejections.
+    pub before_epoch: u64,
     pub encode_rejected: u64,
 }
 
@@ -230,6 +235,9 @@ impl Codec {
         let c = &self.counters;
         match &result {
             Ok(_) => bump(&c.decoded),
+            // Not a bad frame: a supervisor that starts on a bus whose INS and USBL already
+            // send sees fixes older than itself.
+            Err(FrameError::ValidBeforeEpoch { .. }) => bump(&c.before_epoch),
             Err(e) => {
                 bump(match e {
                     FrameError::UnknownId { .. } => &c.unknown_id,
@@ -277,6 +285,7 @@ impl Codec {
             bad_crc: get(&c.bad_crc),
             out_of_range: get(&c.out_of_range),
             other: get(&c.other),
+            before_epoch: get(&c.before_epoch),
             encode_rejected: get(&c.encode_rejected),
         }
     }

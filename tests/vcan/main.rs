@@ -170,7 +170,7 @@ fn closed_loop_case1_over_vcan_stays_in_the_corridor() {
             assert!(max <= 0.55, "max deviation {max} m > 0.55 m: {v}");
             let rms = t["rms_m"].as_f64().expect("rms_m");
             assert!(rms <= 0.33, "RMS deviation {rms} m > 0.33 m: {v}");
-            assert_eq!(r["core"]["rejected"], 0);
+            assert_eq!(r["core"]["rejected"], 0, "{r}");
             assert_eq!(r["inputs"]["solver_exhausted"], 0);
         },
     );

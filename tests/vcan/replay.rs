@@ -4,14 +4,14 @@
 //! setpoints (tolerance below); `replay --onto` plays a recording's inputs with their timing.
 
 use crate::harness::*;
-use crate::stall::timed;
+use crate::stall::{ENVIRONMENT, timed};
 use benthic::replay::mcap_log;
 use benthic::wire::candump::parse_log;
-use benthic::wire::frame::RawFrame;
+use benthic::wire::frame::{MotorSetpoint, RawFrame};
 use serde_json::Value;
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
 fn replay_json(list: &[&str]) -> Value {
     let out = Command::new(BIN).args(list).output().expect("replay runs");
@@ -23,17 +23,29 @@ fn replay_json(list: &[&str]) -> Value {
     serde_json::from_slice(&out.stdout).expect("JSON")
 }
 
-/// Enabled setpoints (left, right) of a candump log's MotorSetpoint lines, in order.
-fn enabled_setpoints(log: &Path) -> Vec<(f64, f64)> {
+/// The MotorSetpoint lines of a candump log, in order.
+fn setpoints(log: &Path) -> Vec<MotorSetpoint> {
     let text = std::fs::read_to_string(log).expect("log");
     parse_log(&text)
         .expect("candump log")
         .iter()
         .filter_map(|l| l.frame.to_raw())
         .filter_map(|f: RawFrame| setpoint_of(&f))
+        .collect()
+}
+
+/// Enabled setpoints (left, right) of a candump log's MotorSetpoint lines, in order.
+fn enabled_setpoints(log: &Path) -> Vec<(f64, f64)> {
+    setpoints(log)
+        .iter()
         .filter(|s| s.enable)
         .map(|s| (s.left_rad_s, s.right_rad_s))
         .collect()
+}
+
+/// Whether each MotorSetpoint line of a candump log is enabled, in order.
+fn all_setpoints(log: &Path) -> Vec<bool> {
+    setpoints(log).iter().map(|s| s.enable).collect()
 }
 
 /// The JSON summary of a replay whose `--check` may fail (it is printed before the exit code).
@@ -69,8 +81,6 @@ fn closed_loop_with(
     let mut v = args(&["vehicle-sim", "--iface", iface, "--exit-on-done"]);
     v.extend(args(mission));
     v.extend(args(vehicle_rec));
-    let vehicle = Proc::spawn_logging("vehicle-sim", &v, "error");
-    std::thread::sleep(Duration::from_millis(200));
     let mut r = args(&[
         "run",
         "--iface",
@@ -82,7 +92,15 @@ fn closed_loop_with(
     ]);
     r.extend(args(mission));
     r.extend(args(rec));
+    // The supervisor first, waiting in Standby, as the canplayer listener does: no fix the
+    // vehicle measures can then predate its epoch. With the vehicle first, a position fix
+    // measured in its first few hundred ms and received after the run started was dropped
+    // (`before_epoch`), the run waited a second for the next one, and its route clock started a
+    // second later than the listener's (290 against 300 enabled ticks: 2 of 7 canplayer runs
+    // failed so).
     let run = Proc::spawn_logging("run", &r, "error");
+    std::thread::sleep(Duration::from_millis(300));
+    let vehicle = Proc::spawn_logging("vehicle-sim", &v, "error");
     let rs = run.json(Duration::from_secs(120));
     let vs = vehicle.json(Duration::from_secs(30));
     (rs, vs)
@@ -274,15 +292,16 @@ fn check_candump_capture(rs: &Value, log: &Path) {
 /// `benthic run` listening there (10 Hz Case 1 at ×2, the first 30 s). "Match": after aligning
 /// the first enabled setpoint of each run, the k-th enabled setpoints of the two runs differ by
 /// at most `TOL_RAD_S` (max over both tracks and all k but the listener's last 5, when its
-/// inputs have ended) and by at most `MEAN_TOL_RAD_S` on average. Not zero: the listener's tick
-/// phase against the replayed frames is arbitrary (up to a period, 100 ms = 0.1 m at 1 m/s of
-/// reference offset, since its route clock starts at its own first tick), so a frame can fall
-/// into a different tick than originally; canplayer's and the guest's scheduling jitter adds
-/// to it. Measured in the guest over two runs: max 0.15–0.59 rad/s, mean 0.06–0.18 rad/s
-/// (setpoints ≈ 3.3 rad/s).
+/// inputs have ended) and by at most `MEAN_TOL_RAD_S` on average. Not zero: the replay starts
+/// at the original's tick phase only to within [`PHASE_TOL_MS`] (see [`input_phase`]), and
+/// canplayer's and the guest's scheduling jitter can put a frame into another tick than
+/// originally. Measured in the guest, phase matched (3 runs, off by 1.8-8.5 ms): max
+/// 0.018-0.172 rad/s, mean 0.007-0.059 rad/s (setpoints ≈ 3.3 rad/s); the listener without
+/// the correction 0.54-0.64. Unmatched, the phase alone gave means of 0.07-0.30 rad/s, and the
+/// tolerance was 0.3 (max 0.8).
 /// Bit-exact reproduction is `benthic replay`'s job (the recorded tick times are replayed).
-const TOL_RAD_S: f64 = 0.8;
-const MEAN_TOL_RAD_S: f64 = 0.3;
+const TOL_RAD_S: f64 = 0.5;
+const MEAN_TOL_RAD_S: f64 = 0.15;
 
 /// The 10 Hz Case 1 at ×2 (Clarabel's wall budget 25 ms) for its first 30 s: 300 ticks.
 const TEN_HZ_30S: &[&str] = &[
@@ -294,50 +313,170 @@ const TEN_HZ_30S: &[&str] = &[
     "30",
 ];
 
+/// The listener's wall period: 10 Hz at ×2.
+const LISTEN_PERIOD: Duration = Duration::from_millis(50);
+
+/// The supervisor's outputs in a candump log (setpoint, status, mission progress): everything
+/// else is an input.
+fn is_output(id: u16) -> bool {
+    [0x020, 0x200, 0x201].contains(&id)
+}
+
+/// Where in the original run's tick period its first input frame arrived (wall time after the
+/// tick's setpoint). The route clock starts at the first tick that has the sensors, so a
+/// listener whose ticks see the replayed stream at another phase starts its route clock up to a
+/// period (0.1 s of mission, 0.1 m at 1 m/s) earlier or later than the original did, and the
+/// MPC answers that offset with setpoints up to ~0.3 rad/s apart for the whole run: measured
+/// mean |Δ| 0.07-0.30 rad/s for arbitrary phases, against the 0.3 tolerance.
+fn input_phase(orig: &Path) -> Duration {
+    let text = std::fs::read_to_string(orig).expect("log");
+    let lines = parse_log(&text).expect("candump log");
+    let first_in = lines
+        .iter()
+        .find(|l| u16::try_from(l.frame.id).is_ok_and(|id| !is_output(id)))
+        .expect("an input frame")
+        .time;
+    let tick = lines
+        .iter()
+        .rfind(|l| l.frame.id == 0x020 && l.time <= first_in)
+        .expect("the supervisor ticked before its first input (it starts first)")
+        .time;
+    Duration::from_nanos(((first_in - tick).as_nanos() % LISTEN_PERIOD.as_nanos()) as u64)
+}
+
+/// `a - b` wrapped into (-period/2, period/2], in ms.
+fn phase_error_ms(a: Duration, b: Duration) -> f64 {
+    let p = LISTEN_PERIOD.as_secs_f64();
+    let d = (a.as_secs_f64() - b.as_secs_f64()).rem_euclid(p);
+    1e3 * if d > p / 2.0 { d - p } else { d }
+}
+
+/// canplayer playing `log` onto `iface` (the log's interface is bvcan9).
+fn canplayer(log: &Path, iface: &str) {
+    // canplayer's mapping is <interface to send on>=<interface in the log>.
+    let st = Command::new("canplayer")
+        .args(["-I", &log.display().to_string(), &format!("{iface}=bvcan9")])
+        .stdout(Stdio::null())
+        .status()
+        .expect("canplayer (Debian can-utils) must be installed");
+    assert!(st.success(), "canplayer failed");
+}
+
+/// From the start of canplayer to its first frame on `iface` (median of 3): what the replay
+/// is started ahead of the instant it must begin at.
+fn canplayer_start_up(iface: &str, dir: &Path, sniff: &Sniffer) -> Duration {
+    let one = dir.join("one-frame.log");
+    std::fs::write(&one, "(1.000000) bvcan9 7F0#00\n").expect("write");
+    let mut lat: Vec<Duration> = (0..3)
+        .map(|_| {
+            let from = sniff.len();
+            let t0 = SystemTime::now();
+            canplayer(&one, iface);
+            let i = sniff.wait_for("canplayer's frame", from, Duration::from_secs(2), |s| {
+                s.frame.id == 0x7F0
+            });
+            wall(t0, sniff.frames()[i].at)
+        })
+        .collect();
+    lat.sort();
+    lat[1]
+}
+
 /// A `benthic run` listening on a fresh `iface` (10 Hz Case 1 at ×2 with `extra` options) while
-/// canplayer plays `input_log` onto it: its enabled setpoints and its summary.
+/// canplayer plays `input_log` onto it, started so that the listener's ticks see the stream at
+/// the original's `phase` (to within [`PHASE_TOL_MS`]; up to 4 tries): its enabled
+/// setpoints, its summary and the phase error (ms).
 fn listen_to(
     input_log: &Path,
     iface: &str,
     dir: &Path,
     extra: &[&str],
-) -> (Vec<(f64, f64)>, Value) {
+    phase: Duration,
+    correction_ms: &mut f64,
+) -> (Vec<(f64, f64)>, Value, f64) {
     let _v = Vcan::new(iface);
-    let listen = dir.join(format!("listen-{iface}.log"));
-    let safety = relaxed_safety();
-    let mut l = args(&[
-        "run",
-        "--iface",
-        iface,
-        "--auto-start",
-        "--safety",
-        &safety,
-        "--candump",
-        &listen.display().to_string(),
-        "--scenario",
-        CASE1_10HZ,
-        "--time-scale",
-        "2",
-        "--max-duration-s",
-        "31",
-    ]);
-    l.extend(args(extra));
-    let listener = Proc::spawn_logging("run (listener)", &l, "error");
-    std::thread::sleep(Duration::from_millis(300));
-    // canplayer's mapping is <interface to send on>=<interface in the log>.
-    let st = Command::new("canplayer")
-        .args([
-            "-I",
-            &input_log.display().to_string(),
-            &format!("{iface}=bvcan9"),
-        ])
-        .stdout(Stdio::null())
-        .status()
-        .expect("canplayer (Debian can-utils) must be installed");
-    assert!(st.success(), "canplayer failed");
-    let ls = listener.json(Duration::from_secs(60));
-    (enabled_setpoints(&listen), ls)
+    let sniff = Sniffer::start(iface);
+    let start_up = canplayer_start_up(iface, dir, &sniff);
+    // canplayer's start-up with the whole log differs from the one-frame estimate (measured:
+    // by ~20 ms, consistently): each try corrects by the phase error of the one before, and
+    // the next listener starts from what this one learnt.
+    let mut errors = Vec::new();
+    for _ in 0..4 {
+        let listen = dir.join(format!("listen-{iface}.log"));
+        let _ = std::fs::remove_file(&listen);
+        let safety = relaxed_safety();
+        let mut l = args(&[
+            "run",
+            "--iface",
+            iface,
+            "--auto-start",
+            "--safety",
+            &safety,
+            "--candump",
+            &listen.display().to_string(),
+            "--scenario",
+            CASE1_10HZ,
+            "--time-scale",
+            "2",
+            "--max-duration-s",
+            "31",
+        ]);
+        l.extend(args(extra));
+        let from = sniff.len();
+        let listener = Proc::spawn_logging("run (listener)", &l, "error");
+        // Its tick grid, from the Standby setpoints it sends before any input.
+        let ticks = |sn: &Sniffer| -> Vec<SystemTime> {
+            sn.frames()[from..]
+                .iter()
+                .filter(|s| s.frame.id == 0x020)
+                .map(|s| s.at)
+                .collect()
+        };
+        let t0 = std::time::Instant::now();
+        while ticks(&sniff).len() < 6 {
+            assert!(
+                t0.elapsed() < Duration::from_secs(10),
+                "the listener does not tick"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let last = *ticks(&sniff).last().expect("ticks");
+        let begin = last + 4 * LISTEN_PERIOD + phase;
+        let lead =
+            Duration::from_secs_f64((start_up.as_secs_f64() + *correction_ms / 1e3).max(0.0));
+        if let Ok(wait) = begin.duration_since(SystemTime::now() + lead) {
+            std::thread::sleep(wait);
+        }
+        let played_from = sniff.len();
+        canplayer(input_log, iface);
+        let ls = listener.json(Duration::from_secs(60));
+        // The phase the listener's ticks actually saw the stream's first frame at.
+        let seen = sniff.frames();
+        let first = seen[played_from..]
+            .iter()
+            .find(|s| !is_output(s.frame.id))
+            .expect("replayed frames")
+            .at;
+        let tick = seen[from..]
+            .iter()
+            .rfind(|s| s.frame.id == 0x020 && s.at <= first)
+            .expect("a tick before the stream")
+            .at;
+        let err = phase_error_ms(wall(tick, first), phase);
+        if err.abs() <= PHASE_TOL_MS {
+            return (enabled_setpoints(&listen), ls, err);
+        }
+        *correction_ms += err;
+        errors.push(err);
+    }
+    panic!(
+        "{ENVIRONMENT}: canplayer's stream reached the listener {errors:?} ms off the original's tick phase in 4 tries (tolerance {PHASE_TOL_MS} ms; start-up {start_up:?}): this guest cannot start a replay to a few ms"
+    );
 }
+
+/// How far (wall ms, of the 50 ms period) the replay may start off the original's tick phase:
+/// 10 ms wall is 20 ms of mission, a 2 cm reference offset.
+const PHASE_TOL_MS: f64 = 10.0;
 
 /// (compared, max, mean, identical) of |Δsetpoint| between two runs' k-th enabled setpoints.
 /// The listener runs on for a moment after the inputs end (and stops): its last 5 are left out.
@@ -364,10 +503,24 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
             let _a = Vcan::new("bvcan9");
             let d = dir();
             let orig = d.path().join("orig.log");
-            closed_loop(
+            let (rs, vs) = closed_loop(
                 "bvcan9",
                 TEN_HZ_30S,
                 &["--candump", &orig.display().to_string()],
+            );
+            let orig_setpoints = all_setpoints(&orig);
+            let first_enabled = orig_setpoints.iter().position(|e| *e);
+            let gaps = first_enabled.map_or(0, |f| {
+                orig_setpoints[f..].iter().rposition(|e| *e).map_or(0, |l| {
+                    orig_setpoints[f..=f + l].iter().filter(|e| !**e).count()
+                })
+            });
+            let orig_summary = format!(
+                "original run: {} setpoints, first enabled at {first_enabled:?}, {gaps} disabled between its first and last enabled; modes {} stop {}; vehicle {}",
+                orig_setpoints.len(),
+                rs["mode_ticks"],
+                rs["stop_reason"],
+                vs["final_status_mode"]
             );
             // The vehicle's side only: the inputs the supervisor received (not its setpoints,
             // status or mission progress).
@@ -380,37 +533,59 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
             let input_log = d.path().join("inputs.log");
             std::fs::write(&input_log, inputs).expect("write");
 
-            let (a, (b, ls)) = (
+            let phase = input_phase(&orig);
+            let mut correction_ms = 0.0;
+            let (a, (b, ls, phase_err)) = (
                 enabled_setpoints(&orig),
-                listen_to(&input_log, "bvcan10", d.path(), &[]),
+                listen_to(
+                    &input_log,
+                    "bvcan10",
+                    d.path(),
+                    &[],
+                    phase,
+                    &mut correction_ms,
+                ),
             );
             let (n, max, mean, exact) = compare(&a, &b);
             eprintln!(
-                "canplayer replay: {} vs {} enabled ticks, |Δsetpoint| max {max:.4} mean {mean:.4} rad/s, {exact} identical; listener {}",
+                "canplayer replay: {} vs {} enabled ticks, |Δsetpoint| max {max:.4} mean {mean:.4} rad/s, {exact} identical; listener {}; stream phase {:.1} ms, off by {phase_err:.1} ms",
                 a.len(),
                 b.len(),
-                ls["final_mode"]
+                ls["final_mode"],
+                phase.as_secs_f64() * 1e3
             );
-            assert!(n > 250, "both runs tracked: {} vs {}", a.len(), b.len());
+            assert!(
+                n > 250,
+                "both runs tracked: {} vs {}; {orig_summary}; listener {ls}",
+                a.len(),
+                b.len()
+            );
             assert!(
                 max <= TOL_RAD_S,
-                "max |Δsetpoint| {max} rad/s > {TOL_RAD_S}"
+                "max |Δsetpoint| {max} rad/s > {TOL_RAD_S}; {orig_summary}; original {rs}; listener {ls}"
             );
             assert!(
                 mean <= MEAN_TOL_RAD_S,
-                "mean |Δsetpoint| {mean} rad/s > {MEAN_TOL_RAD_S}"
+                "mean |Δsetpoint| {mean} rad/s > {MEAN_TOL_RAD_S}; {orig_summary}; original {rs}; listener {ls}"
             );
             // Negative control: a listener that drops the wheel-speed correction (a real
             // defect: the setpoints are the nominal speeds, a few % off) must fail the same
             // comparison, or the tolerances could not tell a broken stack from a working one.
-            let (c, _) = listen_to(&input_log, "bvcan19", d.path(), &["--no-correction"]);
+            let (c, _, _) = listen_to(
+                &input_log,
+                "bvcan19",
+                d.path(),
+                &["--no-correction"],
+                phase,
+                &mut correction_ms,
+            );
             let (nc, cmax, cmean, _) = compare(&a, &c);
             eprintln!(
                 "canplayer negative control (--no-correction listener): {nc} ticks compared, |Δsetpoint| max {cmax:.4} mean {cmean:.4} rad/s"
             );
             assert!(nc > 250, "the control listener tracked: {}", c.len());
-            // Measured: mean 0.60-0.79 rad/s (max 0.96-1.15) against the working listener's
-            // 0.04-0.06 (max 0.13-0.18): the mean is the statistic that tells them apart.
+            // Measured, phase matched: mean 0.54-0.64 rad/s (max 0.93-1.04) against the working
+            // listener's 0.007-0.059 (max 0.018-0.172): the mean tells them apart.
             assert!(
                 cmean > MEAN_TOL_RAD_S,
                 "a listener without the correction is within the mean tolerance ({cmean} <= {MEAN_TOL_RAD_S} rad/s): the check cannot see it"
