@@ -229,13 +229,15 @@ fn check_run_recording(rs: &Value, vs: &Value, mcap: &Path, log: &Path, vmcap: &
     let lines = parse_log(&std::fs::read_to_string(log).expect("log")).expect("parses");
     let count_id = |id| lines.iter().filter(|l| l.frame.id == id).count() as u64;
     assert_eq!(count_id(0x020), ticks);
-    // MissionProgress once a second of run clock (here one per 1 s tick): the run keeps
-    // its mission (its own state directory).
+    // MissionProgress once a second of ticking (here one per 1 s tick): the run keeps its
+    // mission (its own state directory). Not per second of the run's clock, which also counts
+    // its start-up before the first tick and its end (116.4 s against 112 ticks once, when the
+    // run started before its vehicle).
     let progress = count_id(0x201);
-    let run_s = rs["clock_s"].as_f64().expect("run clock");
+    let ticking_s = ticks as f64 * rs["period_s"].as_f64().expect("period");
     assert!(
-        (progress as f64 - run_s).abs() <= 2.0,
-        "{progress} progress frames in {run_s:.1} s"
+        (progress as f64 - ticking_s).abs() <= 2.0,
+        "{progress} progress frames in {ticking_s:.1} s of ticks"
     );
     assert_eq!(
         lines.len() as u64,
