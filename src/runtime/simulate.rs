@@ -44,9 +44,31 @@ pub struct VehicleSummary {
     pub resumptions: Vec<crate::node::vehicle::Resumption>,
     pub launched_at_s: Option<f64>,
     pub final_status_mode: Option<&'static str>,
+    /// How late (wall) the node's integration wake-ups came against their schedule.
+    pub wake: WakeLateness,
     pub vehicle: VehicleStats,
     pub codec: CodecCounts,
     pub link: LinkStats,
+}
+
+/// Lateness of the vehicle node's wake-ups: the node stands for the vehicle's own computers, so
+/// a late wake-up (beyond the supervisor's own tick, which is all that outranks it on a test
+/// machine) is the machine not running it, which a test of the supervisor must tell apart.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct WakeLateness {
+    pub max_ms: f64,
+    /// Wake-ups 50 ms or more late.
+    pub over_50ms: u64,
+}
+
+impl WakeLateness {
+    fn record(&mut self, late: Duration) {
+        let ms = late.as_secs_f64() * 1e3;
+        self.max_ms = self.max_ms.max(ms);
+        if ms >= 50.0 {
+            self.over_50ms += 1;
+        }
+    }
 }
 
 /// Runs the vehicle node until `shutdown`, a `Done` status (`exit_on_done`) or `max_duration`.
@@ -60,6 +82,9 @@ pub async fn simulate<O: BusOpener>(
     simulate_recorded(sim, link, clock, cfg, shutdown, &mut NoRecorder).await
 }
 
+/// How often the truth pose is recorded (vehicle time).
+const TRUTH_PERIOD: Duration = Duration::from_millis(100);
+
 /// The vehicle node's shortest wake-up interval (wall).
 const MIN_WAKE: Duration = Duration::from_millis(2);
 
@@ -72,29 +97,37 @@ pub async fn simulate_recorded<O: BusOpener>(
     shutdown: impl Future<Output = ()>,
     rec: &mut dyn Recorder,
 ) -> VehicleSummary {
-    let mut substeps = 0u32;
+    // The truth is recorded at 10 Hz of the vehicle's clock, not every tenth wake-up: a stalled
+    // machine skips wake-ups (the plant catches up), and the recording must not thin with them.
+    // (u32 slots of 100 ms: 13 years of clock.)
+    let mut next_truth = Duration::ZERO;
     // At high time scales the 10 ms substep is under 2 ms of wall time: the plant still
     // integrates every substep (`advance` catches up), but wakes no more often than every 2 ms,
     // since each wake-up costs clock reads (system calls in the emulated test guest).
     let mut ticker = tokio::time::interval(clock.to_wall(SUBSTEP).max(MIN_WAKE));
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut out = Vec::with_capacity(64);
+    let mut wake = WakeLateness::default();
     link.try_open();
     tokio::pin!(shutdown);
     let ended_by = loop {
         tokio::select! {
             biased;
             () = &mut shutdown => break EndCause::Signal,
-            _ = ticker.tick() => {
+            due = ticker.tick() => {
+                wake.record(tokio::time::Instant::now().saturating_duration_since(due));
                 let now = clock.now();
                 sim.advance(now, &mut out);
                 for f in out.drain(..) {
                     let outcome = link.send(f);
                     record_send(rec, &f, now, outcome);
                 }
-                substeps = (substeps + 1) % 10;
-                if substeps == 0 {
+                if now >= next_truth {
                     rec.truth(now, &sim.plant().state().pose);
+                    // The first 100 ms boundary after now: one pose in every slot the node
+                    // woke up in (a stall longer than a slot leaves the slots it covered out).
+                    let slots = now.as_nanos() / TRUTH_PERIOD.as_nanos() + 1;
+                    next_truth = TRUTH_PERIOD * slots as u32;
                 }
                 rec.poll(now);
                 if cfg.exit_on_done && sim.last_status() == Some(StatusMode::Done) {
@@ -133,6 +166,7 @@ pub async fn simulate_recorded<O: BusOpener>(
         resumptions: sim.resumptions(30),
         launched_at_s: sim.launched_at().map(|d| d.as_secs_f64()),
         final_status_mode: sim.last_status().map(StatusMode::dbc_name),
+        wake,
         vehicle: sim.stats(),
         codec: sim.codec().stats().into(),
         link: link.stats(),

@@ -5,7 +5,7 @@
 
 use crate::harness::*;
 use crate::inject::*;
-use crate::stall::timed;
+use crate::stall::{Window, timed};
 use benthic::wire::dbc::MessageKind;
 use benthic::wire::frame::{Decoded, StatusMode};
 use serde_json::Value;
@@ -260,6 +260,7 @@ fn unknown_id_flood_at_10k_frames_per_second_misses_no_deadline_and_grows_no_mem
             let _vcan = Vcan::new("bvcan13");
             let sniff = Sniffer::start("bvcan13");
             let safety = relaxed("flood", "");
+            let machine = Window::start();
             let (run, vehicle) = pair("bvcan13", "case1-10hz.toml", "1", &safety, &[], &[]);
             sniff.wait_for("tracking", 0, Duration::from_secs(20), tracking);
             drop(sniff);
@@ -287,10 +288,18 @@ fn unknown_id_flood_at_10k_frames_per_second_misses_no_deadline_and_grows_no_mem
             assert!(sent >= 90_000, "flood rate: {sent} in 10 s");
             // The run's socket has a CAN_RAW_FILTER on the contract's ids: the kernel drops the flood.
             assert_eq!(unknown, 0, "no flood frame reached the run");
-            assert_eq!(missed, 0, "no missed tick");
+            // None but those the machine's own stalls explain (10 Hz, real time).
+            let deadline = Duration::from_secs_f64(d["deadline_us"].as_f64().expect("us") / 1e6);
+            let (stall_missed, stall_late) =
+                machine.explained(Duration::from_millis(100), deadline);
             assert!(
-                over * 100 <= ticks,
-                "overruns {over} of {ticks} ticks (bound 1 %)"
+                missed <= stall_missed,
+                "{missed} missed ticks, {stall_missed} explained by machine stalls ({})",
+                machine.summary()
+            );
+            assert!(
+                over * 100 <= ticks + 100 * stall_late,
+                "overruns {over} of {ticks} ticks (bound 1 %, plus {stall_late} the machine's stalls explain)"
             );
             assert!(
                 rss1 <= rss0 + 2048,

@@ -204,8 +204,10 @@ impl Drop for Proc {
 
 /// The scheduling a `benthic` subcommand gets here: the supervisor as systemd/benthic.service
 /// starts it (SCHED_FIFO 50, reset on fork: only its control-loop thread), the vehicle
-/// simulator just below it, since it stands for the vehicle's own controllers and sensors on
-/// computers of their own. Everything else the tests start (replays, injectors, canplayer, the
+/// simulator just above it (51), since it stands for the vehicle's own controllers and sensors
+/// on computers of their own, which the supervisor's work never delays (below it, the
+/// supervisor's start-up held the vehicle's sensors back by ~1.5 s in a CI run, and a late
+/// wake-up of the vehicle could not tell the machine from benthic). Everything else the tests start (replays, injectors, canplayer, the
 /// test itself) is an ordinary process and takes what those two leave, as the flood's sender
 /// (SCHED_IDLE) does. Without this the one-CPU guest shares its time fairly between the
 /// supervisor and whatever else is runnable, and a tick waits behind them for hundreds of ms:
@@ -213,7 +215,7 @@ impl Drop for Proc {
 fn realtime_priority(subcommand: &str) -> Option<i32> {
     match subcommand {
         "run" => Some(50),
-        "vehicle-sim" => Some(49),
+        "vehicle-sim" => Some(51),
         _ => None,
     }
 }
@@ -300,7 +302,33 @@ pub fn open_sniffer(iface: &str) -> Option<CanSocket> {
     let s = CanSocket::open(iface).ok()?;
     s.set_recv_timestamp(true).ok()?;
     s.set_read_timeout(Duration::from_millis(20)).ok()?;
+    deep_receive_buffer(&s);
     Some(s)
+}
+
+/// An 8 MiB receive queue (about 10 000 frames; the default holds ~270): the sniffer is an
+/// ordinary thread of the test, and a replay at x20 sends ~3 000 frames a second, so a 100 ms
+/// stall of the machine would otherwise drop frames the test then misses.
+fn deep_receive_buffer(s: &CanSocket) {
+    use std::os::fd::AsRawFd;
+    let bytes: libc::c_int = 8 << 20;
+    for opt in [libc::SO_RCVBUFFORCE, libc::SO_RCVBUF] {
+        // SAFETY: setsockopt on an open socket with a pointer to a live c_int and its size.
+        let r = unsafe {
+            libc::setsockopt(
+                s.as_raw_fd(),
+                libc::SOL_SOCKET,
+                opt,
+                (&bytes as *const libc::c_int).cast(),
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        };
+        // SO_RCVBUFFORCE needs CAP_NET_ADMIN (root in the guest); SO_RCVBUF is capped by
+        // net.core.rmem_max.
+        if r == 0 {
+            return;
+        }
+    }
 }
 
 impl Sniffer {
@@ -595,6 +623,24 @@ impl Surface {
 
 pub fn wall(a: SystemTime, b: SystemTime) -> Duration {
     b.duration_since(a).unwrap_or(Duration::ZERO)
+}
+
+/// Whether the supervisor (`r`, its JSON) or the vehicle node (`v`) woke up later than
+/// Whether the vehicle node (`v`, its JSON summary) woke up later than `tolerance` (wall): in
+/// the one-CPU guest it runs at SCHED_FIFO 51, above the supervisor, so nothing of benthic's
+/// delays it and such lateness is the machine holding it back (User-Mode Linux runs each guest
+/// process as a host process, which the host can hold back while the watcher thread runs):
+/// evidence for [`crate::stall::unless_stalled`]. The supervisor's own lateness is no evidence:
+/// it could be benthic's.
+pub fn machine_lateness(v: &Value, tolerance: Duration) -> Option<String> {
+    let tol_ms = tolerance.as_secs_f64() * 1e3;
+    let late_ms = v["wake"]["max_ms"].as_f64().unwrap_or(0.0);
+    (late_ms > tol_ms).then(|| {
+        format!(
+            "the vehicle node woke up {late_ms:.0} ms late ({} times >= 50 ms; tolerance {tol_ms:.0} ms)",
+            v["wake"]["over_50ms"]
+        )
+    })
 }
 
 /// A safety file with 1 s sensor timeouts, for tests that are not about them: the UML guest has

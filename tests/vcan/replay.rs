@@ -4,7 +4,7 @@
 //! setpoints (tolerance below); `replay --onto` plays a recording's inputs with their timing.
 
 use crate::harness::*;
-use crate::stall::{ENVIRONMENT, timed};
+use crate::stall::{ENVIRONMENT, STALLED, stalled_between_wall, timed};
 use benthic::replay::mcap_log;
 use benthic::wire::candump::parse_log;
 use benthic::wire::frame::{MotorSetpoint, RawFrame};
@@ -23,29 +23,39 @@ fn replay_json(list: &[&str]) -> Value {
     serde_json::from_slice(&out.stdout).expect("JSON")
 }
 
-/// The MotorSetpoint lines of a candump log, in order.
-fn setpoints(log: &Path) -> Vec<MotorSetpoint> {
+/// The MotorSetpoint lines of a candump log, in order, with their (wall) time stamps.
+fn setpoints(log: &Path) -> Vec<(SystemTime, MotorSetpoint)> {
     let text = std::fs::read_to_string(log).expect("log");
     parse_log(&text)
         .expect("candump log")
         .iter()
-        .filter_map(|l| l.frame.to_raw())
-        .filter_map(|f: RawFrame| setpoint_of(&f))
+        .filter_map(|l| Some((SystemTime::UNIX_EPOCH + l.time, l.frame.to_raw()?)))
+        .filter_map(|(at, f): (SystemTime, RawFrame)| Some((at, setpoint_of(&f)?)))
         .collect()
 }
 
-/// Enabled setpoints (left, right) of a candump log's MotorSetpoint lines, in order.
-fn enabled_setpoints(log: &Path) -> Vec<(f64, f64)> {
+/// An enabled setpoint of a run: when it was sent (wall) and (left, right).
+#[derive(Debug, Clone, Copy)]
+struct Sp {
+    at: SystemTime,
+    lr: (f64, f64),
+}
+
+/// Enabled setpoints of a candump log's MotorSetpoint lines, in order.
+fn enabled_setpoints(log: &Path) -> Vec<Sp> {
     setpoints(log)
         .iter()
-        .filter(|s| s.enable)
-        .map(|s| (s.left_rad_s, s.right_rad_s))
+        .filter(|(_, s)| s.enable)
+        .map(|&(at, s)| Sp {
+            at,
+            lr: (s.left_rad_s, s.right_rad_s),
+        })
         .collect()
 }
 
 /// Whether each MotorSetpoint line of a candump log is enabled, in order.
 fn all_setpoints(log: &Path) -> Vec<bool> {
-    setpoints(log).iter().map(|s| s.enable).collect()
+    setpoints(log).iter().map(|(_, s)| s.enable).collect()
 }
 
 /// The JSON summary of a replay whose `--check` may fail (it is printed before the exit code).
@@ -395,7 +405,7 @@ fn listen_to(
     extra: &[&str],
     phase: Duration,
     correction_ms: &mut f64,
-) -> (Vec<(f64, f64)>, Value, f64) {
+) -> (Vec<Sp>, Value, f64) {
     let _v = Vcan::new(iface);
     let sniff = Sniffer::start(iface);
     let start_up = canplayer_start_up(iface, dir, &sniff);
@@ -480,20 +490,53 @@ fn listen_to(
 /// 10 ms wall is 20 ms of mission, a 2 cm reference offset.
 const PHASE_TOL_MS: f64 = 10.0;
 
-/// (compared, max, mean, identical) of |Δsetpoint| between two runs' k-th enabled setpoints.
-/// The listener runs on for a moment after the inputs end (and stops): its last 5 are left out.
-fn compare(a: &[(f64, f64)], b: &[(f64, f64)]) -> (usize, f64, f64, usize) {
-    let n = a.len().min(b.len()).saturating_sub(5);
+/// How long (wall) a machine stall disturbs the setpoints after it: a stall holds a run's
+/// inputs back against its ticks (or its ticks against the inputs) for a few ticks of the
+/// estimator and the MPC; four of the listener's 50 ms ticks.
+const DISTURBED: Duration = Duration::from_millis(200);
+
+/// The comparison of two runs' k-th enabled setpoints over the ticks no machine stall disturbed
+/// (in either run: a recorded stall of the watcher within [`DISTURBED`] before the setpoint).
+#[derive(Debug)]
+struct Comparison {
+    /// Pairs of setpoints both runs sent (the listener's last 5 are left out: it runs on for
+    /// a moment after the inputs end, and stops).
+    paired: usize,
+    /// Of them, compared (undisturbed).
+    compared: usize,
+    max: f64,
+    mean: f64,
+    identical: usize,
+}
+
+fn compare(a: &[Sp], b: &[Sp]) -> Comparison {
+    let paired = a.len().min(b.len()).saturating_sub(5);
+    let calm = |s: &Sp| stalled_between_wall(s.at - DISTURBED, s.at).is_zero();
     let diffs: Vec<f64> = a
         .iter()
         .zip(b)
-        .take(n)
-        .map(|(x, y)| (x.0 - y.0).abs().max((x.1 - y.1).abs()))
+        .take(paired)
+        .filter(|(x, y)| calm(x) && calm(y))
+        .map(|(x, y)| (x.lr.0 - y.lr.0).abs().max((x.lr.1 - y.lr.1).abs()))
         .collect();
-    let max = diffs.iter().copied().fold(0.0, f64::max);
-    let mean = diffs.iter().sum::<f64>() / n.max(1) as f64;
-    let exact = diffs.iter().filter(|d| **d == 0.0).count();
-    (n, max, mean, exact)
+    Comparison {
+        paired,
+        compared: diffs.len(),
+        max: diffs.iter().copied().fold(0.0, f64::max),
+        mean: diffs.iter().sum::<f64>() / diffs.len().max(1) as f64,
+        identical: diffs.iter().filter(|d| **d == 0.0).count(),
+    }
+}
+
+/// Panics as a machine stall (run again) when stalls left fewer than half the ticks to compare.
+fn enough_undisturbed(c: &Comparison, what: &str) {
+    if c.compared * 2 < c.paired {
+        panic!(
+            "{STALLED}: machine stalls disturbed {} of the {} ticks of the {what}; fewer than half are left to compare",
+            c.paired - c.compared,
+            c.paired
+        );
+    }
 }
 
 #[test]
@@ -548,9 +591,16 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                     &mut correction_ms,
                 ),
             );
-            let (n, max, mean, exact) = compare(&a, &b);
+            let cmp = compare(&a, &b);
+            let Comparison {
+                paired: n,
+                compared,
+                max,
+                mean,
+                identical: exact,
+            } = cmp;
             eprintln!(
-                "canplayer replay: {} vs {} enabled ticks, |Δsetpoint| max {max:.4} mean {mean:.4} rad/s, {exact} identical; listener {}; stream phase {:.1} ms, off by {phase_err:.1} ms",
+                "canplayer replay: {} vs {} enabled ticks, {compared} of {n} pairs undisturbed by machine stalls: |Δsetpoint| max {max:.4} mean {mean:.4} rad/s, {exact} identical; listener {}; stream phase {:.1} ms, off by {phase_err:.1} ms",
                 a.len(),
                 b.len(),
                 ls["final_mode"],
@@ -562,6 +612,7 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 a.len(),
                 b.len()
             );
+            enough_undisturbed(&cmp, "canplayer replay");
             assert!(
                 max <= TOL_RAD_S,
                 "max |Δsetpoint| {max} rad/s > {TOL_RAD_S}; {orig_summary}; original {rs}; listener {ls}"
@@ -581,11 +632,14 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 phase,
                 &mut correction_ms,
             );
-            let (nc, cmax, cmean, _) = compare(&a, &c);
+            let control = compare(&a, &c);
+            let (nc, cmax, cmean) = (control.paired, control.max, control.mean);
             eprintln!(
-                "canplayer negative control (--no-correction listener): {nc} ticks compared, |Δsetpoint| max {cmax:.4} mean {cmean:.4} rad/s"
+                "canplayer negative control (--no-correction listener): {} of {nc} ticks compared, |Δsetpoint| max {cmax:.4} mean {cmean:.4} rad/s",
+                control.compared
             );
             assert!(nc > 250, "the control listener tracked: {}", c.len());
+            enough_undisturbed(&control, "negative control");
             // Measured, phase matched: mean 0.54-0.64 rad/s (max 0.93-1.04) against the working
             // listener's 0.007-0.059 (max 0.018-0.172): the mean tells them apart.
             assert!(

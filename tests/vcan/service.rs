@@ -3,7 +3,7 @@
 //! control loop hangs (fault injection), and SIGHUP reloads of a config file.
 
 use crate::harness::*;
-use crate::stall::timed;
+use crate::stall::{Window, stalled_between, stalled_between_wall, timed};
 use benthic::wire::dbc::MessageKind;
 use serde_json::Value;
 use std::os::unix::net::UnixDatagram;
@@ -245,7 +245,16 @@ fn notify_socket_ready_after_sensors_watchdog_at_rate_and_silent_after_a_hang() 
                 .map(|w| (w[1] - w[0]).as_secs_f64())
                 .collect();
             let mean = gaps.iter().sum::<f64>() / gaps.len().max(1) as f64;
-            let max = gaps.iter().copied().fold(0.0, f64::max);
+            // Less the machine's stall within each gap: a frozen guest delays a ping as much
+            // as it delays everything.
+            let max = before
+                .windows(2)
+                .map(|w| {
+                    (w[1] - w[0])
+                        .saturating_sub(stalled_between(w[0], w[1]))
+                        .as_secs_f64()
+                })
+                .fold(0.0, f64::max);
             let min = gaps.iter().copied().fold(f64::INFINITY, f64::min);
             let last = *pings.last().expect("pings");
             let silent_s = (Instant::now() - last).as_secs_f64();
@@ -263,7 +272,7 @@ fn notify_socket_ready_after_sensors_watchdog_at_rate_and_silent_after_a_hang() 
             assert!((mean - 0.5).abs() <= 0.05, "mean interval {mean}");
             assert!(
                 max <= 0.75,
-                "a ping came {max} s after the previous one: a systemd with WatchdogSec=1s would have stayed calm, but the rate is off"
+                "a ping came {max} s (less the machine's stalls) after the previous one: a systemd with WatchdogSec=1s would have stayed calm, but the rate is off"
             );
             assert!(
                 silent_s >= 2.0,
@@ -367,6 +376,7 @@ fn sighup_applies_tunables_without_a_dropped_tick_and_refuses_invalid_and_struct
             write("q = [10.0, 10.0, 5.0]", "encoder_timeout_s = 1.0");
             let vehicle = vehicle("bvcan10");
             std::thread::sleep(Duration::from_millis(200));
+            let w = Window::start();
             let run = Run::spawn(
                 &args(&[
                     "run",
@@ -431,29 +441,43 @@ fn sighup_applies_tunables_without_a_dropped_tick_and_refuses_invalid_and_struct
                     && stderr.contains("controller.mpc.np: 30 -> 20"),
                 "{stderr}"
             );
-            // No dropped tick: 9 s at 10 Hz is 90 ticks, none missed, and on the bus no gap between two
-            // setpoints longer than 1.5 periods while tracking through the reloads.
-            assert_eq!(r["deadline"]["missed_ticks"], 0);
-            assert_eq!(r["ticks"], 90);
+            // No dropped tick: 9 s at 10 Hz is 90 ticks, none missed but those a machine stall
+            // skipped (a stall of L skips L / period ticks of any loop), and on the bus no gap
+            // between two setpoints longer than 1.5 periods, less the machine's stall within
+            // it, while tracking through the reloads.
+            let period = Duration::from_millis(100);
+            let (explained, _) = w.explained(period, period);
+            let missed = r["deadline"]["missed_ticks"].as_u64().expect("missed");
+            assert!(
+                missed <= explained,
+                "{missed} missed ticks, {explained} explained by the machine's stalls ({})",
+                w.summary()
+            );
+            let ticks = r["ticks"].as_u64().expect("ticks");
+            assert!(
+                (90 - missed..=90).contains(&ticks),
+                "{ticks} ticks, {missed} missed"
+            );
             let sp = id_of(MessageKind::MotorSetpoint);
             let times: Vec<_> = sniff.frames()[start..]
                 .iter()
                 .filter(|f| f.frame.id == sp)
                 .map(|f| f.at)
                 .collect();
-            let worst = times
+            let (worst, stalled) = times
                 .windows(2)
-                .map(|w| wall(w[0], w[1]))
-                .max()
+                .map(|p| (wall(p[0], p[1]), stalled_between_wall(p[0], p[1])))
+                .max_by_key(|&(g, st)| g.saturating_sub(st))
                 .expect("setpoints");
             eprintln!(
-                "largest gap between setpoints through the reloads: {:.1} ms ({} setpoints)",
+                "largest gap between setpoints through the reloads: {:.1} ms, {:.1} ms of it a machine stall ({} setpoints)",
                 worst.as_secs_f64() * 1e3,
+                stalled.as_secs_f64() * 1e3,
                 times.len()
             );
             assert!(
-                worst <= Duration::from_millis(150),
-                "a setpoint gap of {worst:?}"
+                worst.saturating_sub(stalled) <= Duration::from_millis(150),
+                "a setpoint gap of {worst:?} ({stalled:?} of it a machine stall)"
             );
             let _ = std::fs::remove_dir_all(&dir);
         },

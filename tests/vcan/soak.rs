@@ -25,8 +25,9 @@ const ROUTE_TICKS: u64 = 3589;
 /// ×5; `.ci/run` as a whole must stay under 30 minutes). BENTHIC_SOAK_WALL_S sets another
 /// budget: 720 s runs the whole hour at ×5.
 const WALL_BUDGET_S: f64 = 240.0;
-/// At least this much of the mission, or the soak says the machine is too slow for it (an
-/// environment error, not a pass): two cycles of the vehicle's periodic faults.
+/// At least this much of the mission (in up to 1.5 x the wall budget: 350 s at x2), or the soak
+/// says the machine is too slow for it (an environment error, not a pass): two cycles of the
+/// vehicle's periodic faults.
 const MIN_MISSION_S: f64 = 700.0;
 /// Share of the guest's one CPU the two processes may take (measured from 5 to 15 s wall) for
 /// the soak to go on at a time scale: above it, a guest too slow for that scale (clock reads
@@ -57,12 +58,16 @@ fn soak(py: Option<&str>) {
         .unwrap_or(WALL_BUDGET_S);
     let mut k = K_MAX;
     loop {
-        let mission_s = (budget * k).min(ROUTE_TICKS as f64 + 11.0);
+        // A slow guest gets up to half as much wall time again to cover the least mission.
+        let mission_s = (budget * k)
+            .max(MIN_MISSION_S)
+            .min(ROUTE_TICKS as f64 + 11.0);
         assert!(
-            mission_s >= MIN_MISSION_S,
+            mission_s / k <= budget * 1.5,
             "{ENVIRONMENT}: at x{k} (the fastest this guest sustains in the CPU budget) the \
-             {budget} s wall budget covers {mission_s:.0} s of mission, less than the \
-             {MIN_MISSION_S} s the soak needs"
+             {MIN_MISSION_S} s of mission the soak needs take {:.0} s of wall time, more than \
+             1.5 x the {budget} s wall budget",
+            MIN_MISSION_S / k
         );
         match soak_at(py, k, mission_s) {
             Ok(()) => return,

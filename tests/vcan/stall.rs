@@ -16,7 +16,7 @@
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 /// How often the watcher wakes up: late wake-ups shorter than this are not resolved.
 const TICK: Duration = Duration::from_millis(2);
@@ -174,6 +174,54 @@ impl Window {
     }
 }
 
+/// Machine stall time (recorded stalls, each >= [`RECORD_OVER`]) that overlaps the wall
+/// interval `from..to`: how much later than benthic made it an event at `to` could have come
+/// because the machine did not run the guest. Assertions on gaps and reaction times add it to
+/// their bound, so they hold on a stalling host and still catch a slow benthic.
+pub fn stalled_between(from: Instant, to: Instant) -> Duration {
+    let Ok(s) = watcher().stalls.lock() else {
+        return Duration::ZERO;
+    };
+    s.iter()
+        .map(|x| {
+            let (a, b) = (x.at.max(from), (x.at + x.late).min(to));
+            b.saturating_duration_since(a)
+        })
+        .sum()
+}
+
+/// As [`stalled_between`], for kernel (socket) timestamps and other wall-clock times.
+pub fn stalled_between_wall(from: SystemTime, to: SystemTime) -> Duration {
+    stalled_between(instant_of(from), instant_of(to))
+}
+
+/// The monotonic instant of a wall-clock time (read once against `SystemTime::now`: the two
+/// clocks do not drift apart measurably over a test, and no test steps the wall clock).
+pub fn instant_of(t: SystemTime) -> Instant {
+    let (now_i, now_w) = (Instant::now(), SystemTime::now());
+    match now_w.duration_since(t) {
+        Ok(ago) => now_i.checked_sub(ago).unwrap_or(now_i),
+        Err(e) => now_i + e.duration(),
+    }
+}
+
+/// A panic of a test body that begins so reports a machine stall the body measured itself
+/// (e.g. a process's own loop woke up late by more than the test absorbs, where the watcher
+/// thread did not run late: in User-Mode Linux every guest process is a host process, and the
+/// host can hold one back while the others run): [`timed`] treats it as a stall beyond the
+/// tolerance, and runs the body again.
+pub const STALLED: &str = "MACHINE STALL (measured by the test body)";
+
+/// Runs a test body's `checks`; if they fail and `evidence` holds a stall the body measured
+/// (see [`STALLED`]), the failure is re-raised as that stall, which [`timed`] runs again.
+pub fn unless_stalled(evidence: Option<String>, checks: impl FnOnce()) {
+    match (catch_unwind(AssertUnwindSafe(checks)), evidence) {
+        (Ok(()), _) => {}
+        (Err(p), Some(e)) => panic!("{STALLED}: {e}; failure was: {}", panic_text(&*p)),
+        (Err(p), None) => resume_unwind(p),
+    }
+}
+
 fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
     p.downcast_ref::<String>()
         .cloned()
@@ -220,7 +268,8 @@ pub fn timed<T>(name: &str, tolerance: Duration, body: impl Fn() -> T) -> T {
             Err(p)
                 if worst > tolerance
                     || w.stolen() > STOLEN_LIMIT
-                    || w.stalled() > STALLED_LIMIT =>
+                    || w.stalled() > STALLED_LIMIT
+                    || panic_text(&*p).starts_with(STALLED) =>
             {
                 let why = panic_text(&*p);
                 eprintln!(
