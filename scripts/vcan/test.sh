@@ -45,8 +45,9 @@ fi
 # One run of the test binary: its output to "$2" (and live to the terminal when "$1" is "live"),
 # its exit status returned; a failed run says which failures were environment errors.
 run_suite() {
-  local mode=$1 log=$2 rc
+  local mode=$1 log=$2 rc cpu0 steal0 cpu1 steal1
   shift 2
+  read -r cpu0 steal0 < <(awk '/^cpu /{print $2+$3+$4+$5+$6+$7+$8+$9, $9}' /proc/stat)
   set +e
   if [ "$mode" = live ]; then
     "${runner[@]}" "$bin" "$@" 2>&1 | tee "$log"
@@ -56,6 +57,10 @@ run_suite() {
     rc=$?
   fi
   set -e
+  # The hypervisor's share (steal) while the suite ran: on a host that takes much of the CPU,
+  # the stall watcher's reports above say which tests it met.
+  read -r cpu1 steal1 < <(awk '/^cpu /{print $2+$3+$4+$5+$6+$7+$8+$9, $9}' /proc/stat)
+  echo "scripts/vcan/test.sh: host steal $((100 * (steal1 - steal0) / (cpu1 - cpu0 + 1))) % of the CPU time during the suite; load average $(cut -d' ' -f1-3 /proc/loadavg)" >&2
   if [ "$rc" -ne 0 ]; then
     local failed env
     failed=$(sed -n '/^failures:$/,/^test result/p' "$log" | grep -cE '^    [a-z0-9_:]+$' || true)

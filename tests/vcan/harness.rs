@@ -35,7 +35,12 @@ pub fn ip(args: &[&str]) -> Result<(), String> {
 pub struct Vcan(String);
 
 impl Vcan {
+    /// A fresh interface, and no supervisor state left on it: a run's mission progress and
+    /// command freshness (in the interface's state directory, [`key_args`]) from an earlier
+    /// attempt of the same test, or from another test on the same name, would make the next
+    /// run resume where that one stopped.
     pub fn new(name: &str) -> Self {
+        let _ = std::fs::remove_dir_all(keys_dir(name).join("state"));
         let _ = ip(&["link", "del", "dev", name]);
         if let Err(e) = ip(&["link", "add", "dev", name, "type", "vcan"])
             .and_then(|()| ip(&["link", "set", "up", name]))
@@ -514,9 +519,12 @@ pub struct Keys {
     pub sender_state: std::path::PathBuf,
 }
 
+fn keys_dir(iface: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("benthic-vcan-keys-{iface}-{}", std::process::id()))
+}
+
 pub fn keys_for(iface: &str) -> Keys {
-    let dir =
-        std::env::temp_dir().join(format!("benthic-vcan-keys-{iface}-{}", std::process::id()));
+    let dir = keys_dir(iface);
     let k = Keys {
         key: dir.join("command.key"),
         state_dir: dir.join("state"),

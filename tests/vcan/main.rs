@@ -193,6 +193,7 @@ fn latency_encoder_to_setpoint_over_1000_ticks() {
             // (harness.rs), so a tick waits for no other process in the guest.
             let k = "2";
             let safety = relaxed_safety();
+            let machine = stall::Window::start();
             let (run, vehicle) = loop_10hz("bvcan2", k, Some(&safety), &["--exit-on-done"]);
             // The run is told to stop by its vehicle's end: signal it once the vehicle saw Done.
             let v = vehicle.json(Duration::from_secs(90));
@@ -217,8 +218,17 @@ fn latency_encoder_to_setpoint_over_1000_ticks() {
                 r["deadline"]["missed_ticks"],
                 v["tracking"]["max_m"].as_f64().unwrap_or(f64::NAN),
             );
+            // Every tick measured but those a machine stall skipped (each counted as missed).
             let n = l["encoder_to_setpoint"]["n"].as_u64().expect("n");
-            assert!(n >= 1000, "{n} ticks measured");
+            let missed = r["deadline"]["missed_ticks"].as_u64().expect("missed");
+            assert!(n + missed >= 1000, "{n} ticks measured, {missed} missed");
+            let (explained, _) =
+                machine.explained(Duration::from_millis(50), Duration::from_millis(50));
+            assert!(
+                missed <= explained,
+                "{missed} missed ticks, {explained} explained by machine stalls ({})",
+                machine.summary()
+            );
             assert_eq!(v["final_status_mode"], "Done");
         },
     );

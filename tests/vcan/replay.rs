@@ -606,8 +606,10 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 ls["final_mode"],
                 phase.as_secs_f64() * 1e3
             );
+            // Both tracked through (of ~290 ticks: a machine stall skips a tick, the next
+            // one comes on time; 38 skipped were seen on a host losing 20 % of its time).
             assert!(
-                n > 250,
+                n > 200,
                 "both runs tracked: {} vs {}; {orig_summary}; listener {ls}",
                 a.len(),
                 b.len()
@@ -638,7 +640,7 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 "canplayer negative control (--no-correction listener): {} of {nc} ticks compared, |Δsetpoint| max {cmax:.4} mean {cmean:.4} rad/s",
                 control.compared
             );
-            assert!(nc > 250, "the control listener tracked: {}", c.len());
+            assert!(nc > 200, "the control listener tracked: {}", c.len());
             enough_undisturbed(&control, "negative control");
             // Measured, phase matched: mean 0.54-0.64 rad/s (max 0.93-1.04) against the working
             // listener's 0.007-0.059 (max 0.018-0.172): the mean tells them apart.

@@ -475,8 +475,9 @@ fn sighup_applies_tunables_without_a_dropped_tick_and_refuses_invalid_and_struct
                 stalled.as_secs_f64() * 1e3,
                 times.len()
             );
+            // 150 ms, plus the 10 ms the watcher's unrecorded short stalls may add up to.
             assert!(
-                worst.saturating_sub(stalled) <= Duration::from_millis(150),
+                worst.saturating_sub(stalled) <= Duration::from_millis(160),
                 "a setpoint gap of {worst:?} ({stalled:?} of it a machine stall)"
             );
             let _ = std::fs::remove_dir_all(&dir);
