@@ -312,7 +312,7 @@ pub fn open_sniffer(iface: &str) -> Option<CanSocket> {
 }
 
 /// An 8 MiB receive queue (about 10 000 frames; the default holds ~270): the sniffer is an
-/// ordinary thread of the test, and a replay at x20 sends ~3 000 frames a second, so a 100 ms
+/// ordinary thread of the test, and a replay at x10 sends ~1 500 frames a second, so a 200 ms
 /// stall of the machine would otherwise drop frames the test then misses.
 fn deep_receive_buffer(s: &CanSocket) {
     use std::os::fd::AsRawFd;

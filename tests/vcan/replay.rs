@@ -652,6 +652,10 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
     );
 }
 
+/// The replay's speed-up: at x20 (~3 000 frames a second, a system call each) a guest on a
+/// noisy host fell up to 2.7 s behind (quiet: 6-22 ms late at most); x10 halves the rate.
+const RATE: f64 = 10.0;
+
 #[test]
 fn replay_onto_plays_the_recorded_inputs_with_their_timing() {
     timed(
@@ -683,14 +687,14 @@ fn replay_onto_plays_the_recorded_inputs_with_their_timing() {
                 "--onto",
                 "bvcan12",
                 "--rate",
-                "20",
+                &RATE.to_string(),
             ]);
             std::thread::sleep(Duration::from_millis(200));
             let seen = sniffer.frames();
             let span = wall(seen[0].at, seen[seen.len() - 1].at).as_secs_f64();
-            let planned = log.duration().as_secs_f64() / 20.0;
+            let planned = log.duration().as_secs_f64() / RATE;
             eprintln!(
-                "replay --onto x20: {} frames in {span:.3} s (planned {planned:.3} s), late max {} ms",
+                "replay --onto x{RATE}: {} frames in {span:.3} s (planned {planned:.3} s), late max {} ms",
                 seen.len(),
                 v["late_max_ms"]
             );
@@ -710,7 +714,7 @@ fn replay_onto_plays_the_recorded_inputs_with_their_timing() {
                     _ => None,
                 })
                 .expect("rx");
-            let expect_span = last_rx / 20.0;
+            let expect_span = last_rx / RATE;
             assert!(
                 (span - expect_span).abs() < 0.1 * expect_span + 0.05,
                 "{span} vs {expect_span}"
