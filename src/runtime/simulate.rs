@@ -82,6 +82,31 @@ pub async fn simulate<O: BusOpener>(
     simulate_recorded(sim, link, clock, cfg, shutdown, &mut NoRecorder).await
 }
 
+/// Link events taken in before one integration step (a late wake-up finds them queued).
+const MAX_DRAIN: usize = 256;
+
+/// One link event: a frame goes to the plant (and its answers onto the bus), anything else to
+/// the recording.
+fn on_event<O: BusOpener>(
+    sim: &mut VehicleSim,
+    link: &mut Link<O>,
+    rec: &mut dyn Recorder,
+    out: &mut Vec<crate::wire::frame::RawFrame>,
+    now: Duration,
+    ev: LinkEvent,
+) {
+    if let LinkEvent::Frame { frame, .. } = ev {
+        rec.rx(&frame, now);
+        sim.on_frame(&frame, now, out);
+        for f in out.drain(..) {
+            let outcome = link.send(f);
+            record_send(rec, &f, now, outcome);
+        }
+    } else {
+        rec.link(now, &ev);
+    }
+}
+
 /// How often the truth pose is recorded (vehicle time).
 const TRUTH_PERIOD: Duration = Duration::from_millis(100);
 
@@ -108,6 +133,7 @@ pub async fn simulate_recorded<O: BusOpener>(
     ticker.set_missed_tick_behavior(MissedTickBehavior::Skip);
     let mut out = Vec::with_capacity(64);
     let mut wake = WakeLateness::default();
+    let mut ready = Vec::with_capacity(MAX_DRAIN);
     link.try_open();
     tokio::pin!(shutdown);
     let ended_by = loop {
@@ -116,6 +142,13 @@ pub async fn simulate_recorded<O: BusOpener>(
             () = &mut shutdown => break EndCause::Signal,
             due = ticker.tick() => {
                 wake.record(tokio::time::Instant::now().saturating_duration_since(due));
+                // Frames that arrived while the node was not running (a late wake-up) are the
+                // drive's before the plant moves on: a real drive received them when they came,
+                // and judging its setpoint watchdog first would stop it for a delay of ours.
+                link.drain_ready(MAX_DRAIN, |ev| ready.push(ev));
+                for ev in ready.drain(..) {
+                    on_event(sim, link, rec, &mut out, clock.now(), ev);
+                }
                 let now = clock.now();
                 sim.advance(now, &mut out);
                 for f in out.drain(..) {
@@ -137,19 +170,7 @@ pub async fn simulate_recorded<O: BusOpener>(
                     break EndCause::MaxDuration;
                 }
             }
-            ev = link.next() => {
-                let now = clock.now();
-                if let LinkEvent::Frame { frame, .. } = ev {
-                    rec.rx(&frame, now);
-                    sim.on_frame(&frame, now, &mut out);
-                    for f in out.drain(..) {
-                        let outcome = link.send(f);
-                        record_send(rec, &f, now, outcome);
-                    }
-                } else {
-                    rec.link(now, &ev);
-                }
-            }
+            ev = link.next() => on_event(sim, link, rec, &mut out, clock.now(), ev),
         }
     };
     let mission = sim.mission();

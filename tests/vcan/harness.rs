@@ -209,10 +209,12 @@ impl Drop for Proc {
 
 /// The scheduling a `benthic` subcommand gets here: the supervisor as systemd/benthic.service
 /// starts it (SCHED_FIFO 50, reset on fork: only its control-loop thread), the vehicle
-/// simulator just above it (51), since it stands for the vehicle's own controllers and sensors
-/// on computers of their own, which the supervisor's work never delays (below it, the
-/// supervisor's start-up held the vehicle's sensors back by ~1.5 s in a CI run, and a late
-/// wake-up of the vehicle could not tell the machine from benthic). Everything else the tests start (replays, injectors, canplayer, the
+/// simulator just below it (49), since it stands for the vehicle's own controllers and sensors
+/// on computers of their own. (Above it, at 51, the vehicle node, a system call every few ms,
+/// each slow on a contended host, held the supervisor's ticks back by ~1 s on a noisy host:
+/// the restart test failed 3 of 3 attempts at 51 and passed at 49. Below it, a vehicle node
+/// held back finds its setpoints queued and takes them in before its drive's watchdog judges:
+/// src/runtime/simulate.rs.) Everything else the tests start (replays, injectors, canplayer, the
 /// test itself) is an ordinary process and takes what those two leave, as the flood's sender
 /// (SCHED_IDLE) does. Without this the one-CPU guest shares its time fairly between the
 /// supervisor and whatever else is runnable, and a tick waits behind them for hundreds of ms:
@@ -220,7 +222,7 @@ impl Drop for Proc {
 fn realtime_priority(subcommand: &str) -> Option<i32> {
     match subcommand {
         "run" => Some(50),
-        "vehicle-sim" => Some(51),
+        "vehicle-sim" => Some(49),
         _ => None,
     }
 }
@@ -634,23 +636,6 @@ pub fn wall(a: SystemTime, b: SystemTime) -> Duration {
 }
 
 /// Whether the supervisor (`r`, its JSON) or the vehicle node (`v`) woke up later than
-/// Whether the vehicle node (`v`, its JSON summary) woke up later than `tolerance` (wall): in
-/// the one-CPU guest it runs at SCHED_FIFO 51, above the supervisor, so nothing of benthic's
-/// delays it and such lateness is the machine holding it back (User-Mode Linux runs each guest
-/// process as a host process, which the host can hold back while the watcher thread runs):
-/// evidence for [`crate::stall::unless_stalled`]. The supervisor's own lateness is no evidence:
-/// it could be benthic's.
-pub fn machine_lateness(v: &Value, tolerance: Duration) -> Option<String> {
-    let tol_ms = tolerance.as_secs_f64() * 1e3;
-    let late_ms = v["wake"]["max_ms"].as_f64().unwrap_or(0.0);
-    (late_ms > tol_ms).then(|| {
-        format!(
-            "the vehicle node woke up {late_ms:.0} ms late ({} times >= 50 ms; tolerance {tol_ms:.0} ms)",
-            v["wake"]["over_50ms"]
-        )
-    })
-}
-
 /// A safety file with 1 s sensor timeouts, for tests that are not about them: the UML guest has
 /// one CPU shared by both processes and stalls of tens of ms (wall), which at `--time-scale K`
 /// become K times as long on the processes' clocks.

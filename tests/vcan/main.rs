@@ -32,7 +32,7 @@ use benthic::wire::frame::{RawFrame, StatusMode};
 use benthic::wire::values::ModeRequest;
 use harness::*;
 use serde_json::Value;
-use stall::{timed, unless_stalled};
+use stall::timed;
 use std::time::{Duration, Instant, SystemTime};
 
 // ---------------------------------------------------------------------------------------------
@@ -153,7 +153,7 @@ fn closed_loop_case1_over_vcan_stays_in_the_corridor() {
             let v = vehicle.json(Duration::from_secs(30));
             let t = &v["tracking"];
             eprintln!(
-                "closed loop Case 1 over vcan (x{k}): true deviation max {:.3} m, rms {:.3} m, lat max {:.3} m over {} cycles; supervisor step p50 {:.0} us p99 {:.0} us; overruns {}",
+                "closed loop Case 1 over vcan (x{k}): true deviation max {:.3} m, rms {:.3} m, lat max {:.3} m over {} cycles; supervisor step p50 {:.0} us p99 {:.0} us; overruns {}; vehicle wake-ups late {}",
                 t["max_m"].as_f64().unwrap_or(f64::NAN),
                 t["rms_m"].as_f64().unwrap_or(f64::NAN),
                 t["lat_max_m"].as_f64().unwrap_or(f64::NAN),
@@ -161,21 +161,20 @@ fn closed_loop_case1_over_vcan_stays_in_the_corridor() {
                 r["latency"]["step"]["p50_us"].as_f64().unwrap_or(f64::NAN),
                 r["latency"]["step"]["p99_us"].as_f64().unwrap_or(f64::NAN),
                 r["deadline"]["overruns"],
+                v["wake"],
             );
-            unless_stalled(machine_lateness(&v, Duration::from_millis(200)), || {
-                assert_eq!(r["final_mode"], "done", "{r}");
-                assert_eq!(r["stop_reason"], "route_complete");
-                assert_eq!(v["cycles_compared"], 100, "{v}");
-                assert_eq!(v["final_status_mode"], "Done");
-                // Measured over 10 runs (idle and loaded): max 0.428–0.465 m, RMS 0.286–0.293 m;
-                // the bounds leave room for timing jitter, not for a controller that got worse.
-                let max = t["max_m"].as_f64().expect("max_m");
-                assert!(max <= 0.55, "max deviation {max} m > 0.55 m: {v}");
-                let rms = t["rms_m"].as_f64().expect("rms_m");
-                assert!(rms <= 0.33, "RMS deviation {rms} m > 0.33 m: {v}");
-                assert_eq!(r["core"]["rejected"], 0, "{r}");
-                assert_eq!(r["inputs"]["solver_exhausted"], 0);
-            });
+            assert_eq!(r["final_mode"], "done", "{r}");
+            assert_eq!(r["stop_reason"], "route_complete");
+            assert_eq!(v["cycles_compared"], 100, "{v}");
+            assert_eq!(v["final_status_mode"], "Done");
+            // Measured over 10 runs (idle and loaded): max 0.428–0.465 m, RMS 0.286–0.293 m;
+            // the bounds leave room for timing jitter, not for a controller that got worse.
+            let max = t["max_m"].as_f64().expect("max_m");
+            assert!(max <= 0.55, "max deviation {max} m > 0.55 m: {v}");
+            let rms = t["rms_m"].as_f64().expect("rms_m");
+            assert!(rms <= 0.33, "RMS deviation {rms} m > 0.33 m: {v}");
+            assert_eq!(r["core"]["rejected"], 0, "{r}");
+            assert_eq!(r["inputs"]["solver_exhausted"], 0);
         },
     );
 }

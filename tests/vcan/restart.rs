@@ -5,7 +5,7 @@
 //! route, drives no lane twice and stays near the route (0.556 m measured after rejoining).
 
 use crate::harness::*;
-use crate::stall::{timed, unless_stalled};
+use crate::stall::timed;
 use benthic::wire::frame::{ResumeState, StatusMode};
 use benthic::wire::values::ModeRequest;
 use serde_json::Value;
@@ -269,24 +269,22 @@ fn a_supervisor_killed_ten_times_resumes_each_time_and_never_drives_back() {
             // while rejoining (1.07 and 1.43 m while the truth model let the current push a
             // vehicle at rest); the deterministic in-memory twin (src/node/restart_tests.rs)
             // pins 0.6 m, and this real-clock run keeps room for the host's timing.
-            unless_stalled(machine_lateness(&v, Duration::from_millis(200)), || {
-                assert!(
-                    worst <= 0.7,
-                    "truth {worst:.3} m from the route after rejoining"
-                );
-                assert!(
-                    worst_rejoin <= 1.0,
-                    "truth {worst_rejoin:.3} m from the route while rejoining"
-                );
-                assert!(
-                    back <= 0.3,
-                    "the vehicle went {back:.3} m back along the route"
-                );
-                assert!(
-                    s >= route.length_m() - 1.0,
-                    "the route was not finished: {s:.2} m"
-                );
-            });
+            assert!(
+                worst <= 0.7,
+                "truth {worst:.3} m from the route after rejoining"
+            );
+            assert!(
+                worst_rejoin <= 1.0,
+                "truth {worst_rejoin:.3} m from the route while rejoining"
+            );
+            assert!(
+                back <= 0.3,
+                "the vehicle went {back:.3} m back along the route"
+            );
+            assert!(
+                s >= route.length_m() - 1.0,
+                "the route was not finished: {s:.2} m"
+            );
             let _ = std::fs::remove_dir_all(&dir);
         },
     );

@@ -206,21 +206,9 @@ pub fn instant_of(t: SystemTime) -> Instant {
 }
 
 /// A panic of a test body that begins so reports a machine stall the body measured itself
-/// (e.g. a process's own loop woke up late by more than the test absorbs, where the watcher
-/// thread did not run late: in User-Mode Linux every guest process is a host process, and the
-/// host can hold one back while the others run): [`timed`] treats it as a stall beyond the
-/// tolerance, and runs the body again.
+/// (e.g. recorded stalls disturbed too much of what it compares): [`timed`] treats it as a
+/// stall beyond the tolerance, and runs the body again.
 pub const STALLED: &str = "MACHINE STALL (measured by the test body)";
-
-/// Runs a test body's `checks`; if they fail and `evidence` holds a stall the body measured
-/// (see [`STALLED`]), the failure is re-raised as that stall, which [`timed`] runs again.
-pub fn unless_stalled(evidence: Option<String>, checks: impl FnOnce()) {
-    match (catch_unwind(AssertUnwindSafe(checks)), evidence) {
-        (Ok(()), _) => {}
-        (Err(p), Some(e)) => panic!("{STALLED}: {e}; failure was: {}", panic_text(&*p)),
-        (Err(p), None) => resume_unwind(p),
-    }
-}
 
 fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
     p.downcast_ref::<String>()
