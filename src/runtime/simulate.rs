@@ -84,6 +84,8 @@ pub async fn simulate<O: BusOpener>(
 
 /// Link events taken in before one integration step (a late wake-up finds them queued).
 const MAX_DRAIN: usize = 256;
+/// A wake-up this late takes in the queued frames first.
+const DRAIN_WHEN_LATE: Duration = Duration::from_millis(10);
 
 /// One link event: a frame goes to the plant (and its answers onto the bus), anything else to
 /// the recording.
@@ -141,13 +143,18 @@ pub async fn simulate_recorded<O: BusOpener>(
             biased;
             () = &mut shutdown => break EndCause::Signal,
             due = ticker.tick() => {
-                wake.record(tokio::time::Instant::now().saturating_duration_since(due));
+                let late = tokio::time::Instant::now().saturating_duration_since(due);
+                wake.record(late);
                 // Frames that arrived while the node was not running (a late wake-up) are the
                 // drive's before the plant moves on: a real drive received them when they came,
                 // and judging its setpoint watchdog first would stop it for a delay of ours.
-                link.drain_ready(MAX_DRAIN, |ev| ready.push(ev));
-                for ev in ready.drain(..) {
-                    on_event(sim, link, rec, &mut out, clock.now(), ev);
+                // On time, the select below takes them as they come (a drain on every wake-up
+                // is a system call each, and doubled the node's CPU time in the soak).
+                if late >= DRAIN_WHEN_LATE {
+                    link.drain_ready(MAX_DRAIN, |ev| ready.push(ev));
+                    for ev in ready.drain(..) {
+                        on_event(sim, link, rec, &mut out, clock.now(), ev);
+                    }
                 }
                 let now = clock.now();
                 sim.advance(now, &mut out);
