@@ -51,9 +51,9 @@ pub struct VehicleSummary {
     pub link: LinkStats,
 }
 
-/// Lateness of the vehicle node's wake-ups: the node stands for the vehicle's own computers, so
-/// a late wake-up (beyond the supervisor's own tick, which is all that outranks it on a test
-/// machine) is the machine not running it, which a test of the supervisor must tell apart.
+/// Lateness of the vehicle node's wake-ups: the node stands for the vehicle's own computers,
+/// which nothing holds back, so a test reads here how far the machine (or the supervisor above
+/// it on a one-CPU test guest) delayed what stands for the vehicle.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct WakeLateness {
     pub max_ms: f64,
