@@ -65,9 +65,11 @@ echo "rw_dirs='$rw'" >"$run/guest.env"
 : >"$run/err"
 
 # Kernel parameters: hostfs root, our init (bash reads the script, so it needs no exec bit);
-# pty.legacy_count=0 saves ~2 s of boot; the console goes to console.log.
+# pty.legacy_count=0 saves ~2 s of boot; the console goes to console.log. loglevel=5 keeps the
+# boot quiet but lets warnings through, such as the scheduler's "RT throttling activated",
+# reported below.
 timeout -k 5 "${BENTHIC_VCAN_TIMEOUT:-1800}" "$uml" \
-  mem="${BENTHIC_VCAN_MEM:-1G}" root=/dev/root rootfstype=hostfs rootflags=/ ro quiet \
+  mem="${BENTHIC_VCAN_MEM:-1G}" root=/dev/root rootfstype=hostfs rootflags=/ ro loglevel=5 \
   pty.legacy_count=0 con=null ssl=null con0=null,fd:3 init=/bin/bash \
   benthic_run="$run" benthic_bb="$bb" benthic_mods="$mods" -- "$here/uml-init" \
   3>"$run/console.log" </dev/null >/dev/null 2>&1 &
@@ -80,6 +82,14 @@ wait "$pid"
 urc=$?
 wait "$t_out" "$t_err" 2>/dev/null
 
+# The real-time tasks (the supervisor at FIFO 50, the vehicle node at 49, the stall watcher at
+# 99) ran out of the kernel's RT budget (sched_rt_runtime_us of every second) at least once:
+# they were all held until the next second began.
+# The kernel says so once, stamped with the guest's uptime (s), which places it in the suite.
+throttled=$(grep -m 1 -a 'RT throttling activated' "$run/console.log" 2>/dev/null | tr -d '\r' || true)
+if [ -n "$throttled" ]; then
+  echo "uml-run.sh: the guest kernel throttled its real-time tasks (they had used up its sched_rt_runtime_us of a second; the stall watcher, real-time too, saw it as a stall): $throttled" >&2
+fi
 rc=$(cat "$run/rc" 2>/dev/null)
 case $rc in
   '' | 124 | 125) ;;

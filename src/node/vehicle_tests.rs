@@ -225,3 +225,56 @@ fn the_drive_stops_on_any_estop_on_the_bus_and_a_clear_releases_it() {
     assert!(v.estop_latched());
     assert_eq!(v.stats().drive_estops, 2);
 }
+
+#[test]
+fn a_late_catch_up_sends_only_the_newest_sample_of_each_sensor() {
+    // The drive's watchdog out of the way: the catch-up judges it once, at the wake-up.
+    let cfg = || VehicleConfig {
+        setpoint_timeout_periods: 100.0,
+        ..VehicleConfig::default()
+    };
+    let c = ManualClock::default();
+    let mut on_time = sim(cfg());
+    let mut late = sim(cfg());
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    // Both launch and drive 1 s on time.
+    for v in [&mut on_time, &mut late] {
+        let sp = setpoint(v, 0, 3.0, true);
+        let mut out = Vec::new();
+        v.on_frame(&sp, c.now(), &mut out);
+    }
+    run(&mut on_time, &c, Duration::from_secs(1), &mut a);
+    let c2 = ManualClock::default();
+    run(&mut late, &c2, Duration::from_secs(1), &mut b);
+    assert_eq!(a.len(), b.len());
+    // Then 2 s more: one node each substep, the other in one late wake-up.
+    let t1 = c.now();
+    let (n_a, n_b) = (a.len(), b.len());
+    for v in [&mut on_time, &mut late] {
+        let sp = setpoint(v, 1, 3.0, true);
+        let mut out = Vec::new();
+        v.on_frame(&sp, t1, &mut out);
+    }
+    run(&mut on_time, &c, Duration::from_secs(2), &mut a);
+    c2.advance(Duration::from_secs(2));
+    late.advance_late(c2.now(), &mut b);
+    let left = |v: &VehicleSim, f: &[RawFrame]| left_speeds(v, f).len();
+    assert!(left(&on_time, &a[n_a..]) > 10, "encoders sampled on time");
+    assert_eq!(
+        left(&late, &b[n_b..]),
+        1,
+        "one left encoder frame, the newest"
+    );
+    // The plant integrated the same substeps either way.
+    assert_eq!(on_time.plant_time(), late.plant_time());
+    assert_eq!(on_time.plant().state().pose, late.plant().state().pose);
+    assert_eq!(
+        late.stats().late_samples_superseded as usize,
+        (a.len() - n_a) - (b.len() - n_b)
+    );
+    // The newest left frame is the one the on-time node sent last.
+    assert_eq!(
+        left_speeds(&late, &b[n_b..]).last(),
+        left_speeds(&on_time, &a[n_a..]).last()
+    );
+}

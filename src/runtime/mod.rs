@@ -20,6 +20,7 @@ pub mod socket;
 pub mod state_writer;
 pub mod stats;
 pub mod supervise;
+pub mod tick_profile;
 pub mod wall_clock;
 
 use crate::correction::Calibration;

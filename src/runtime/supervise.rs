@@ -15,6 +15,7 @@ use crate::runtime::link::{Link, LinkConfig, LinkEvent, LinkStats};
 use crate::runtime::service::{Service, ServiceSummary};
 use crate::runtime::socket::BusOpener;
 use crate::runtime::stats::{CodecCounts, DeadlineMonitor, DeadlineStats, Percentiles};
+use crate::runtime::tick_profile::{TickBreakdown, TickMarks, TickProfiler, UsageProbe};
 use crate::runtime::wall_clock::{KernelTimeMap, ScaledClock};
 use crate::safety::{Mode, StopReason};
 use crate::supervisor::{CommandCounters, InputCounters};
@@ -87,6 +88,8 @@ pub struct RunSummary {
     /// Ticks spent in each mode.
     pub mode_ticks: BTreeMap<&'static str, u64>,
     pub deadline: DeadlineStats,
+    /// Where the worst tick's time went (`runtime/tick_profile.rs`); null before a tick.
+    pub worst_tick: Option<TickBreakdown>,
     pub latency: Latencies,
     pub core: CoreStats,
     pub codec: CodecCounts,
@@ -165,6 +168,7 @@ pub async fn supervise_with<O: BusOpener>(
     let mut done_ticks = 0u32;
     let mut ticks = 0u64;
     let mut kmap = KernelTimeMap::new(clock, wall_period);
+    let mut profile = TickProfiler::new(UsageProbe::of_this_thread());
     link.try_open();
     svc.start();
     tokio::pin!(shutdown);
@@ -174,14 +178,18 @@ pub async fn supervise_with<O: BusOpener>(
             () = &mut shutdown => break EndCause::Signal,
             due = ticker.tick() => {
                 let started = Instant::now();
+                profile.start();
                 let now = clock.now();
                 if cfg.max_duration.is_some_and(|m| now >= m) {
                     break EndCause::MaxDuration;
                 }
                 svc.before_tick(now);
                 kmap.refresh(clock);
+                let serviced = Instant::now();
                 // Everything that arrived before the tick belongs to it.
-                link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, &mut kmap, ev, rec));
+                let frames =
+                    link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, &mut kmap, ev, rec));
+                let drained = Instant::now();
                 let t = core.tick(now);
                 let stepped = Instant::now();
                 let setpoint_sent = link.send(t.setpoint);
@@ -196,7 +204,18 @@ pub async fn supervise_with<O: BusOpener>(
                 }
                 svc.after_tick(now, core, &t.out);
                 ticks += 1;
-                monitor.record(started - due, sent - due);
+                let overran = monitor.record(started - due, sent - due);
+                let marks = TickMarks {
+                    due: due.into_std(),
+                    started: started.into_std(),
+                    serviced: serviced.into_std(),
+                    drained: drained.into_std(),
+                    frames,
+                    stepped: stepped.into_std(),
+                    sent: sent.into_std(),
+                    finished: Instant::now().into_std(),
+                };
+                profile.finish(&marks, overran);
                 tick_lat.record(sent - due);
                 step_lat.record(stepped - started);
                 if let Some(e) = t.newest_encoder_at {
@@ -228,6 +247,7 @@ pub async fn supervise_with<O: BusOpener>(
         cycle: sup.cycle(),
         mode_ticks,
         deadline: monitor.stats(),
+        worst_tick: profile.worst(),
         latency: Latencies {
             encoder_to_setpoint: enc_lat.percentiles(),
             tick_to_setpoint: tick_lat.percentiles(),

@@ -235,6 +235,15 @@ fn a_command_replayed_after_a_restart_is_refused_and_a_killed_supervisor_stops_t
                     )
                 },
             );
+            // A Track while the ramp stop runs is not acted on (Stopping ends in Standby):
+            // the surface asks once the vehicle is at rest.
+            sniff.wait_for(
+                "Standby after the Hold's ramp stop",
+                m,
+                Duration::from_secs(15),
+                |s| status_mode_of(&s.frame) == Some(StatusMode::Standby),
+            );
+            let m = sniff.len();
             send_command(iface, "track");
             let tracking_again =
                 sniff.wait_for("tracking after Track", m, Duration::from_secs(5), tracking);

@@ -5,7 +5,7 @@
 
 use crate::harness::*;
 use crate::inject::*;
-use crate::stall::{Window, timed};
+use crate::stall::{STALLED, Window, timed};
 use benthic::wire::dbc::MessageKind;
 use benthic::wire::frame::{Decoded, StatusMode};
 use serde_json::Value;
@@ -285,7 +285,14 @@ fn unknown_id_flood_at_10k_frames_per_second_misses_no_deadline_and_grows_no_mem
                     .as_f64()
                     .unwrap_or(f64::NAN)
             );
-            assert!(sent >= 90_000, "flood rate: {sent} in 10 s");
+            // The sender runs at SCHED_IDLE (it takes only what the guest's CPU leaves): a
+            // shortfall is the host's lack of CPU, not benthic's, and the flood did not test
+            // what it claims. Measured again, not passed.
+            assert!(
+                sent >= 90_000,
+                "{STALLED}: the flood sender reached {sent} frames in 10 s (9 000 a second \
+                 needed); the guest's CPU left it too little"
+            );
             // The run's socket has a CAN_RAW_FILTER on the contract's ids: the kernel drops the flood.
             assert_eq!(unknown, 0, "no flood frame reached the run");
             // None but those the machine's own stalls explain (10 Hz, real time).

@@ -132,6 +132,14 @@ impl Proc {
         self.child.as_ref().map_or(0, Child::id)
     }
 
+    /// SIGKILL, and waits for the process to be gone.
+    pub fn kill_wait(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
     pub fn signal(&self, sig: &str) {
         if let Some(c) = &self.child {
             let _ = Command::new("kill")

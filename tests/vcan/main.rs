@@ -209,13 +209,14 @@ fn latency_encoder_to_setpoint_over_1000_ticks() {
                 )
             };
             eprintln!(
-                "latency over vcan, 10 Hz x{k} (wall time): encoder frame arrival -> setpoint of the tick that used it: {}; tick due -> setpoint: {}; step: {}; overruns {} missed {}; 10 Hz deviation max {:.3} m",
+                "latency over vcan, 10 Hz x{k} (wall time): encoder frame arrival -> setpoint of the tick that used it: {}; tick due -> setpoint: {}; step: {}; overruns {} missed {}; 10 Hz deviation max {:.3} m; worst tick {}",
                 p(&l["encoder_to_setpoint"]),
                 p(&l["tick_to_setpoint"]),
                 p(&l["step"]),
                 r["deadline"]["overruns"],
                 r["deadline"]["missed_ticks"],
                 v["tracking"]["max_m"].as_f64().unwrap_or(f64::NAN),
+                r["worst_tick"],
             );
             // Every tick measured but those a machine stall skipped (each counted as missed).
             let n = l["encoder_to_setpoint"]["n"].as_u64().expect("n");

@@ -311,8 +311,9 @@ fn soak_at(py: Option<&str>, k: f64, mission_s: f64) -> Result<(), f64> {
         over.saturating_sub(ex_late),
     );
     eprintln!(
-        "soak deadlines: missed {missed} ({ex_missed} explained by machine stalls), overruns {over} ({ex_late} explained); machine: {}",
-        machine.summary()
+        "soak deadlines: missed {missed} ({ex_missed} explained by machine stalls), overruns {over} ({ex_late} explained); machine: {}; worst tick: {}",
+        machine.summary(),
+        r["worst_tick"]
     );
     assert!(
         own_missed * 200 <= ticks,

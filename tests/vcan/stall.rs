@@ -210,7 +210,7 @@ pub fn instant_of(t: SystemTime) -> Instant {
 /// stall beyond the tolerance, and runs the body again.
 pub const STALLED: &str = "MACHINE STALL (measured by the test body)";
 
-fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
+pub fn panic_text(p: &(dyn std::any::Any + Send)) -> String {
     p.downcast_ref::<String>()
         .cloned()
         .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
