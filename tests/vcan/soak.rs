@@ -33,9 +33,11 @@ const MIN_MISSION_S: f64 = 700.0;
 /// the soak to go on at a time scale: above it, a guest too slow for that scale (clock reads
 /// and page faults are system calls costing ~0.1 ms on some hosts, against ~0.02 ms on others)
 /// would miss deadlines that no vehicle computer would, so the soak starts again at a scale
-/// that brings the share to about half (at least ×2). Measured at ×10: 19-48 % on quiet
-/// machines, 65-86 % on others (see K_MAX).
+/// that brings the share to [`RETRY_SHARE`] by proportion (at least ×2). Measured at ×10:
+/// 19-48 % on quiet machines, 65-86 % on others (see K_MAX).
 const CPU_BUDGET: f64 = 0.6;
+/// The share a retry aims at, by proportion from the one measured.
+const RETRY_SHARE: f64 = 0.35;
 
 #[test]
 fn soak_lawnmower_hour_with_periodic_faults_memory_flat_deadlines_met_mcap_complete() {
@@ -72,7 +74,12 @@ fn soak(py: Option<&str>) {
         match soak_at(py, k, mission_s) {
             Ok(()) => return,
             Err(share) => {
-                let next = (k * 0.5 / share).floor().clamp(2.0, k - 1.0);
+                // Aimed well below the budget: the guest's cost per frame grows with its load
+                // (each system call waits longer for the host), so the share does not fall in
+                // proportion with k. A CI run measured 72 % at x5, went to x3 by proportion,
+                // and there the supervisor took 82 % of the CPU alone and lost its mission,
+                // twice.
+                let next = (k * RETRY_SHARE / share).floor().clamp(2.0, k - 1.0);
                 eprintln!(
                     "soak: the two processes took {:.0} % of the guest's CPU at x{k} (budget {:.0} %): starting again at x{next}",
                     100.0 * share,
