@@ -68,9 +68,6 @@ pub struct VehicleStats {
     pub encode_failures: u64,
     pub usbl_fixes: u64,
     pub skipped_samples: u64,
-    /// Samples left out after a late wake-up of the wall-clock node ([`VehicleSim::advance_late`]):
-    /// superseded by a newer one of their sensor in the same catch-up.
-    pub late_samples_superseded: u64,
     /// Fault injection: frames withheld (attitude, fixes), USBL fixes displaced or delayed,
     /// substeps in which the drive ignored its setpoint, setpoints lost before the drive.
     pub fault_frames_suppressed: u64,
@@ -120,33 +117,8 @@ pub struct VehicleSim {
     last_status: Option<StatusMode>,
     stats: VehicleStats,
     scratch: Vec<Stamped>,
-    /// The current catch-up sends only the newest sample of each sensor.
-    supersede: bool,
     /// Delayed sensor inputs (`fix-delay`) and the clock time they are released at.
     delayed: Vec<(Duration, SensorInput)>,
-}
-
-/// Keeps, in order, only the last sample of each sensor in `v` (USBL fixes all); returns how
-/// many were left out.
-fn newest_of_each_sensor(v: &mut Vec<Stamped>) -> u64 {
-    let sensor = |s: &Stamped| match s.input {
-        SensorInput::Encoder { track, .. } => Some(track as u8),
-        SensorInput::InsAttitude { .. } => Some(2),
-        SensorInput::InsPosition { .. } => Some(3),
-        SensorInput::UsblFix { .. } => None,
-    };
-    let mut seen = [false; 4];
-    let mut keep = vec![false; v.len()];
-    for (i, s) in v.iter().enumerate().rev() {
-        keep[i] = match sensor(s) {
-            Some(k) => !std::mem::replace(&mut seen[usize::from(k)], true),
-            None => true,
-        };
-    }
-    let before = v.len();
-    let mut k = keep.iter();
-    v.retain(|_| k.next().copied().unwrap_or(true));
-    (before - v.len()) as u64
 }
 
 fn plant_at(m: &Mission, wheels: WheelSpeeds) -> Result<Plant, SimError> {
@@ -219,7 +191,6 @@ impl VehicleSim {
             last_status: None,
             stats: VehicleStats::default(),
             scratch: Vec::with_capacity(64),
-            supersede: false,
             delayed: Vec::with_capacity(8),
             mission,
         })
@@ -297,19 +268,6 @@ impl VehicleSim {
         self.advance_to(now, &mut Out::Frames(out));
     }
 
-    /// As [`Self::advance`], after a wake-up of the wall-clock node that came late: the plant
-    /// still integrates every substep, but of the samples due meanwhile only the newest of each
-    /// sensor goes out (each track's encoder, the INS attitude, the INS position; USBL fixes all
-    /// do: they are sparse and each describes its own past moment). The vehicle's own sensors
-    /// are hardware that nothing holds back; a burst of stale frames from a held-back stand-in
-    /// would only load the supervisor that receives them, and each such frame is a system call
-    /// that holds the node back further on a slow test guest.
-    pub fn advance_late(&mut self, now: Duration, out: &mut Vec<RawFrame>) {
-        self.supersede = true;
-        self.advance_to(now, &mut Out::Frames(out));
-        self.supersede = false;
-    }
-
     /// As [`Self::advance`], handing the sensor samples over as they are, stamped with `now`:
     /// the in-process loop without the frame codec (`benthic sim`).
     pub fn advance_samples(&mut self, now: Duration, out: &mut Vec<Stamped>) {
@@ -383,9 +341,6 @@ impl VehicleSim {
             .silence_encoders_after
             .filter(|_| self.t0.is_some());
         let mut scratch = std::mem::take(&mut self.scratch);
-        if self.supersede {
-            self.stats.late_samples_superseded += newest_of_each_sensor(&mut scratch);
-        }
         for s in scratch.drain(..) {
             if let SensorInput::Encoder { .. } = s.input
                 && silence_from.is_some_and(|t| s.received_at >= t)

@@ -86,9 +86,6 @@ pub async fn simulate<O: BusOpener>(
 const MAX_DRAIN: usize = 256;
 /// A wake-up this late takes in the queued frames first.
 const DRAIN_WHEN_LATE: Duration = Duration::from_millis(10);
-/// A wake-up this late sends only the newest sample of each sensor
-/// ([`VehicleSim::advance_late`]).
-const SUPERSEDE_WHEN_LATE: Duration = Duration::from_millis(50);
 
 /// One link event: a frame goes to the plant (and its answers onto the bus), anything else to
 /// the recording.
@@ -160,11 +157,7 @@ pub async fn simulate_recorded<O: BusOpener>(
                     }
                 }
                 let now = clock.now();
-                if late >= SUPERSEDE_WHEN_LATE {
-                    sim.advance_late(now, &mut out);
-                } else {
-                    sim.advance(now, &mut out);
-                }
+                sim.advance(now, &mut out);
                 for f in out.drain(..) {
                     let outcome = link.send(f);
                     record_send(rec, &f, now, outcome);

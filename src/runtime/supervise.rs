@@ -187,8 +187,9 @@ pub async fn supervise_with<O: BusOpener>(
                 kmap.refresh(clock);
                 let serviced = Instant::now();
                 // Everything that arrived before the tick belongs to it.
-                let frames =
-                    link.drain_ready(MAX_DRAIN, |ev| on_link_event(core, clock, &mut kmap, ev, rec));
+                let frames = link.drain_ready(MAX_DRAIN, |ev| {
+                    on_link_event(core, clock, &mut kmap, ev, rec, &mut profile)
+                });
                 let drained = Instant::now();
                 let t = core.tick(now);
                 let stepped = Instant::now();
@@ -230,7 +231,7 @@ pub async fn supervise_with<O: BusOpener>(
                 }
             }
             () = svc.trigger().recv() => svc.on_reload(core),
-            ev = link.next() => on_link_event(core, clock, &mut kmap, ev, rec),
+            ev = link.next() => on_link_event(core, clock, &mut kmap, ev, rec, &mut profile),
         }
     };
     svc.on_stop(core, link, clock.now(), rec);
@@ -271,12 +272,21 @@ fn on_link_event(
     kmap: &mut KernelTimeMap,
     ev: LinkEvent,
     rec: &mut dyn Recorder,
+    profile: &mut TickProfiler,
 ) {
     match ev {
         LinkEvent::Frame { frame, kernel_time } => {
             let at = kernel_time.map_or_else(|| clock.now(), |k| kmap.to_clock(clock, k));
-            rec.rx(&frame, at);
-            core.on_frame(&frame, at);
+            if profile.timing_frames() {
+                let t0 = Instant::now();
+                rec.rx(&frame, at);
+                let t1 = Instant::now();
+                core.on_frame(&frame, at);
+                profile.frame(t1 - t0, t1.elapsed());
+            } else {
+                rec.rx(&frame, at);
+                core.on_frame(&frame, at);
+            }
         }
         other => {
             if other == LinkEvent::Up {

@@ -117,6 +117,20 @@ pub struct TickBreakdown {
     pub blocked_us: Option<f64>,
     pub minor_faults: Option<u64>,
     pub major_faults: Option<u64>,
+    /// Frames handled since the tick before (in the intake and between the ticks), and the
+    /// time their recording and the core took: measured only after an overran tick (two clock
+    /// reads a frame are system calls in the test guest), null otherwise.
+    pub frames_since: Option<u64>,
+    pub frames_record_us: Option<f64>,
+    pub frames_core_us: Option<f64>,
+}
+
+/// Frame handling time while the loop is behind.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FrameCost {
+    pub frames: u64,
+    pub record_us: f64,
+    pub core_us: f64,
 }
 
 impl TickBreakdown {
@@ -148,6 +162,9 @@ impl TickBreakdown {
             blocked_us: usage.map(|u| u.2),
             minor_faults: usage.map(|u| u.3),
             major_faults: usage.map(|u| u.4),
+            frames_since: None,
+            frames_record_us: None,
+            frames_core_us: None,
         }
     }
 }
@@ -160,6 +177,8 @@ pub struct TickProfiler {
     at_start: Option<ThreadUsage>,
     worst: Option<TickBreakdown>,
     overruns: u64,
+    /// Frame costs are being measured (the last tick overran).
+    detail: Option<FrameCost>,
 }
 
 impl TickProfiler {
@@ -169,6 +188,21 @@ impl TickProfiler {
             at_start: None,
             worst: None,
             overruns: 0,
+            detail: None,
+        }
+    }
+
+    /// Whether frame handling is being timed now (after an overran tick, until one is not).
+    pub fn timing_frames(&self) -> bool {
+        self.detail.is_some()
+    }
+
+    /// One frame handled: `record` and `core` the time its recording and the core took.
+    pub fn frame(&mut self, record: std::time::Duration, core: std::time::Duration) {
+        if let Some(d) = self.detail.as_mut() {
+            d.frames += 1;
+            d.record_us += record.as_secs_f64() * 1e6;
+            d.core_us += core.as_secs_f64() * 1e6;
         }
     }
 
@@ -179,7 +213,15 @@ impl TickProfiler {
 
     /// The tick ended; `overran` as the deadline monitor found it.
     pub fn finish(&mut self, m: &TickMarks, overran: bool) -> TickBreakdown {
-        let b = TickBreakdown::of(m, self.at_start.take(), self.probe.read());
+        let mut b = TickBreakdown::of(m, self.at_start.take(), self.probe.read());
+        if let Some(d) = self.detail.take() {
+            b.frames_since = Some(d.frames);
+            b.frames_record_us = Some(d.record_us);
+            b.frames_core_us = Some(d.core_us);
+        }
+        if overran {
+            self.detail = Some(FrameCost::default());
+        }
         let new_worst = self.worst.is_none_or(|w| b.late_us > w.late_us);
         if new_worst {
             self.worst = Some(b);
@@ -200,6 +242,9 @@ impl TickProfiler {
                     runnable_us = b.runnable_us,
                     blocked_us = b.blocked_us,
                     minor_faults = b.minor_faults,
+                    frames_since = b.frames_since,
+                    frames_record_us = b.frames_record_us,
+                    frames_core_us = b.frames_core_us,
                     "overran tick: where its time went"
                 );
             }
@@ -296,7 +341,24 @@ mod tests {
                 finished: at(late),
             };
             p.start();
-            p.finish(&m, late > 20);
+            let b = p.finish(&m, late > 20);
+            // The 30 ms tick overran: the frames after it are timed, and the next tick says
+            // so; the 12 ms one did not, so the frames after it are not.
+            match late {
+                30 => {
+                    assert_eq!(b.frames_since, None);
+                    assert!(p.timing_frames());
+                    p.frame(Duration::from_micros(300), Duration::from_micros(100));
+                    p.frame(Duration::from_micros(100), Duration::from_micros(100));
+                }
+                12 => {
+                    assert_eq!(b.frames_since, Some(2));
+                    assert!((b.frames_record_us.expect("timed") - 400.0).abs() < 1e-6);
+                    assert!((b.frames_core_us.expect("timed") - 200.0).abs() < 1e-6);
+                    assert!(!p.timing_frames());
+                }
+                _ => assert!(!p.timing_frames()),
+            }
         }
         let w = p.worst().expect("a worst tick");
         assert!((w.late_us - 30_000.0).abs() < 1e-6);

@@ -208,17 +208,23 @@ fn usbl_outliers_are_rejected_and_counted_and_late_fixes_are_used() {
             // 60 s of clock at x2.
             std::thread::sleep(Duration::from_secs(31));
             let (r, v) = stop(run, vehicle);
+            // The encoder time-out (1 s of clock) at x2 in wall ms.
+            let held = HeldBack::judge(&v, Some(&r), 500.0);
             let (jumped, delayed) = (
                 v["vehicle"]["fault_usbl_jumped"].as_u64().expect("n"),
                 v["vehicle"]["fault_fixes_delayed"].as_u64().expect("n"),
             );
             let i = &r["inputs"];
             eprintln!(
-                "USBL over vcan (x2): {jumped} fixes jumped 10 m, {} rejected as outliers; {delayed} fixes sent 1.5 s late (4.5-8.5 s old on arrival), too old {}; true deviation max {:.3} m",
+                "USBL over vcan (x2): {jumped} fixes jumped 10 m, {} rejected as outliers; {delayed} fixes sent 1.5 s late (4.5-8.5 s old on arrival), too old {}; true deviation max {:.3} m; final {} ({}); vehicle wake-ups {}",
                 i["rejected_outlier"],
                 i["rejected_too_old"],
-                v["tracking"]["max_m"].as_f64().unwrap_or(f64::NAN)
+                v["tracking"]["max_m"].as_f64().unwrap_or(f64::NAN),
+                r["final_mode"],
+                r["stop_reason"],
+                v["wake"]
             );
+            held.check(|| {
             assert!(jumped >= 3 && delayed >= 3, "{v}");
             // Per channel: the USBL's own gate rejected exactly the jumped fixes (the total in
             // `inputs` also counts heading samples the heading gate rejected).
@@ -245,8 +251,9 @@ fn usbl_outliers_are_rejected_and_counted_and_late_fixes_are_used() {
                 "the late fixes were applied in the past: {usbl}"
             );
             assert_eq!(i["rejected_too_old"], 0, "late fixes used");
-            assert_eq!(r["final_mode"], "tracking");
+            assert_eq!(r["final_mode"], "tracking", "stop reason {}", r["stop_reason"]);
             assert!(v["tracking"]["max_m"].as_f64().expect("max") <= 0.6);
+            });
         },
     );
 }

@@ -734,3 +734,60 @@ pub fn run_10hz(iface: &str, k: &str, safety: Option<&str>) -> Proc {
     }
     Proc::spawn("run", &r)
 }
+
+/// Whether the vehicle node (the plant and its sensors, standing for the vehicle's own
+/// computers) was held back longer than the supervisor's encoder time-out while the supervisor
+/// itself was not: then the drive's watchdog, the encoder time-out and the deviation that follow
+/// are the test machine's, not benthic's. A supervisor busy for that long would show it in its
+/// own ticks (one loop: a tick waits for whatever the loop does), so its worst tick must be
+/// under half the node's delay for the machine to take the blame.
+pub struct HeldBack {
+    vehicle_ms: f64,
+    supervisor_ms: Option<f64>,
+    timeout_ms: f64,
+}
+
+impl HeldBack {
+    /// From vehicle-sim's summary `v`, the supervisor's `r` (if it gave one) and the
+    /// encoder time-out in wall ms.
+    pub fn judge(v: &Value, r: Option<&Value>, timeout_wall_ms: f64) -> Self {
+        Self {
+            vehicle_ms: v["wake"]["max_ms"].as_f64().unwrap_or(0.0),
+            supervisor_ms: r
+                .and_then(|r| r["worst_tick"]["late_us"].as_f64())
+                .map(|us| us / 1e3),
+            timeout_ms: timeout_wall_ms,
+        }
+    }
+
+    pub fn held(&self) -> bool {
+        self.vehicle_ms >= self.timeout_ms
+            && self.supervisor_ms.unwrap_or(0.0) < self.vehicle_ms / 2.0
+    }
+
+    /// Re-raises a failure: as a machine stall when the vehicle node was held back.
+    pub fn or_resume<T>(&self, p: Box<dyn std::any::Any + Send>) -> T {
+        if self.held() {
+            panic!(
+                "{}: the vehicle node woke {:.0} ms late at worst (the encoder time-out is {} ms of wall time), the supervisor's worst tick {:?} ms; failure: {}",
+                crate::stall::STALLED,
+                self.vehicle_ms,
+                self.timeout_ms,
+                self.supervisor_ms,
+                crate::stall::panic_text(&*p)
+            );
+        }
+        eprintln!(
+            "the vehicle node woke {:.0} ms late at worst, the supervisor's worst tick {:?} ms: not a held-back vehicle",
+            self.vehicle_ms, self.supervisor_ms
+        );
+        std::panic::resume_unwind(p)
+    }
+
+    /// Runs `checks` (assertions on the vehicle's figures), judging a failure so.
+    pub fn check(&self, checks: impl FnOnce()) {
+        if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(checks)) {
+            self.or_resume::<()>(p);
+        }
+    }
+}

@@ -5,11 +5,14 @@
 //! route, drives no lane twice and stays near the route (0.556 m measured after rejoining).
 
 use crate::harness::*;
-use crate::stall::{STALLED, panic_text, timed};
+use crate::stall::timed;
 use benthic::wire::frame::{ResumeState, StatusMode};
 use benthic::wire::values::ModeRequest;
 use serde_json::Value;
-use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::panic::{AssertUnwindSafe, catch_unwind};
+
+/// The encoder time-out of the test's safety table (1 s of clock) at x2, in wall ms.
+const ENCODER_TIMEOUT_WALL_MS: f64 = 500.0;
 use std::time::{Duration, Instant};
 
 const KILLS: usize = 10;
@@ -68,53 +71,6 @@ fn truth_track(mcap_path: &std::path::Path) -> Vec<(f64, f64)> {
         out.push((p["x"].as_f64().expect("x"), p["y"].as_f64().expect("y")));
     }
     out
-}
-
-/// Whether the vehicle node (the plant and its sensors, standing for the vehicle's own
-/// computers) was held back longer than the supervisor's encoder time-out while the supervisor
-/// itself was not: then the drive's watchdog, the encoder time-out and the deviation that follow
-/// are the test machine's, not benthic's. A supervisor busy for that long would show it in its
-/// own ticks (one loop: a tick waits for whatever the loop does), so its worst tick must be
-/// under half the node's delay for the machine to take the blame.
-struct HeldBack {
-    vehicle_ms: f64,
-    supervisor_ms: Option<f64>,
-}
-
-/// The encoder time-out of the test's safety table (1 s of clock) at x2, in wall ms.
-const ENCODER_TIMEOUT_WALL_MS: f64 = 500.0;
-
-impl HeldBack {
-    fn judge(v: &Value, last: Option<&Value>) -> Self {
-        Self {
-            vehicle_ms: v["wake"]["max_ms"].as_f64().unwrap_or(0.0),
-            supervisor_ms: last
-                .and_then(|r| r["worst_tick"]["late_us"].as_f64())
-                .map(|us| us / 1e3),
-        }
-    }
-
-    fn held(&self) -> bool {
-        self.vehicle_ms >= ENCODER_TIMEOUT_WALL_MS
-            && self.supervisor_ms.unwrap_or(0.0) < self.vehicle_ms / 2.0
-    }
-
-    /// Re-raises a failure: as a machine stall when the vehicle node was held back.
-    fn or_resume<T>(&self, p: Box<dyn std::any::Any + Send>) -> T {
-        if self.held() {
-            panic!(
-                "{STALLED}: the vehicle node woke {:.0} ms late at worst (the encoder time-out is {ENCODER_TIMEOUT_WALL_MS} ms of wall time), the supervisor's worst tick {:?} ms; failure: {}",
-                self.vehicle_ms,
-                self.supervisor_ms,
-                panic_text(&*p)
-            );
-        }
-        eprintln!(
-            "restart: the vehicle node woke {:.0} ms late at worst, the last supervisor's worst tick {:?} ms: not a held-back vehicle",
-            self.vehicle_ms, self.supervisor_ms
-        );
-        resume_unwind(p)
-    }
 }
 
 #[test]
@@ -260,7 +216,7 @@ fn a_supervisor_killed_ten_times_resumes_each_time_and_never_drives_back() {
             let last = catch_unwind(AssertUnwindSafe(|| sup.json(Duration::from_secs(20))));
             vehicle.signal("-TERM");
             let v = vehicle.json(Duration::from_secs(20));
-            let held = HeldBack::judge(&v, last.as_ref().ok());
+            let held = HeldBack::judge(&v, last.as_ref().ok(), ENCODER_TIMEOUT_WALL_MS);
             if let Err(p) = driven {
                 held.or_resume::<()>(p);
             }
