@@ -30,13 +30,15 @@ impl ThreadUsage {
         let wait_ns = s.next()?.parse().ok()?;
         let rest = &stat[stat.rfind(')')? + 1..];
         // After ")": state(3) ppid(4) pgrp(5) session(6) tty(7) tpgid(8) flags(9) minflt(10)
-        // cminflt(11) majflt(12).
-        let f: Vec<&str> = rest.split_ascii_whitespace().take(10).collect();
+        // cminflt(11) majflt(12). Read once a tick: no allocation.
+        let mut f = rest.split_ascii_whitespace().skip(7);
+        let minor_faults = f.next()?.parse().ok()?;
+        let major_faults = f.nth(1)?.parse().ok()?;
         Some(Self {
             run_ns,
             wait_ns,
-            minor_faults: f.get(7)?.parse().ok()?,
-            major_faults: f.get(9)?.parse().ok()?,
+            minor_faults,
+            major_faults,
         })
     }
 }
@@ -45,7 +47,8 @@ impl ThreadUsage {
 #[derive(Debug)]
 pub struct UsageProbe {
     files: Option<(File, File)>,
-    buf: Vec<u8>,
+    /// One buffer per file, kept: the probe runs on the control tick.
+    bufs: [Vec<u8>; 2],
 }
 
 impl UsageProbe {
@@ -54,25 +57,19 @@ impl UsageProbe {
         let open = |f| File::open(format!("/proc/thread-self/{f}"));
         Self {
             files: open("schedstat").ok().zip(open("stat").ok()),
-            buf: vec![0; 1024],
-        }
-    }
-
-    /// A probe that reads nothing (tests, hosts without `/proc`).
-    pub fn none() -> Self {
-        Self {
-            files: None,
-            buf: Vec::new(),
+            bufs: [vec![0; 256], vec![0; 1024]],
         }
     }
 
     pub fn read(&mut self) -> Option<ThreadUsage> {
         let (sched, stat) = self.files.as_ref()?;
-        let n = sched.read_at(&mut self.buf, 0).ok()?;
-        let sched = String::from_utf8_lossy(&self.buf[..n]).into_owned();
-        let n = stat.read_at(&mut self.buf, 0).ok()?;
-        let stat = String::from_utf8_lossy(&self.buf[..n]);
-        ThreadUsage::parse(&sched, &stat)
+        let [a, b] = &mut self.bufs;
+        let n = sched.read_at(a, 0).ok()?;
+        let m = stat.read_at(b, 0).ok()?;
+        ThreadUsage::parse(
+            std::str::from_utf8(&a[..n]).ok()?,
+            std::str::from_utf8(&b[..m]).ok()?,
+        )
     }
 }
 
