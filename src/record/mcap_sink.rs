@@ -226,6 +226,14 @@ impl McapRecorder {
         let opts = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(self.cfg.zstd_level)
+            // On the recording thread, never on zstd worker threads (mcap's default is one per
+            // physical CPU). The control loop runs at SCHED_FIFO with reset-on-fork
+            // (systemd/benthic.service), so zstd's workers are ordinary threads that the loop,
+            // waiting on them at a chunk's end, keeps from running. On one CPU they got only
+            // the kernel's real-time throttling slack (50 ms a second): ticks held for whole
+            // seconds, and the soak lost its mission. A chunk compressed here costs about
+            // 0.1 ms natively and 1-2 ms in the User-Mode-Linux guest, once a second of log.
+            .compression_threads(0)
             .chunk_size(Some(4 * 1024 * 1024))
             .profile("")
             .library(format!("benthic {}", env!("CARGO_PKG_VERSION")));

@@ -295,6 +295,43 @@ fn with_realtime(cmd: &mut Command, prio: i32) {
     }
 }
 
+/// `cmd` as systemd/benthic.service starts the supervisor (SCHED_FIFO `prio`, reset on fork)
+/// and confined to the first CPU the test may use: on one CPU a thread the real-time process
+/// waits on, but that runs at ordinary priority, gets no CPU from it (what a vehicle computer
+/// with its other cores busy would show too). Panics where real-time scheduling is not
+/// permitted: what it tests needs it.
+pub fn realtime_on_one_cpu(cmd: &mut Command, prio: i32) {
+    use std::os::unix::process::CommandExt;
+    assert!(
+        realtime_permitted(),
+        "real-time scheduling is needed for this test (root in the guest, or CAP_SYS_NICE)"
+    );
+    // SAFETY: the closure runs in the forked child before exec and calls only async-signal-safe
+    // syscalls on its own stack values.
+    unsafe {
+        cmd.pre_exec(move || {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let first = (0..libc::CPU_SETSIZE as usize)
+                .find(|&c| libc::CPU_ISSET(c, &set))
+                .unwrap_or(0);
+            let mut one: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(first, &mut one);
+            let p = libc::sched_param {
+                sched_priority: prio,
+            };
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) != 0
+                || libc::sched_setscheduler(0, libc::SCHED_FIFO | SCHED_RESET_ON_FORK, &p) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+}
+
 pub fn args(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| s.to_string()).collect()
 }

@@ -19,6 +19,7 @@ mod harness;
 mod inject;
 #[path = "../common/python.rs"]
 mod python_env;
+mod realtime;
 mod replay;
 mod restart;
 mod service;
