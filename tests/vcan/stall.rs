@@ -18,14 +18,18 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
 use std::time::{Duration, Instant, SystemTime};
 
-/// How often the watcher wakes up: late wake-ups shorter than this are not resolved.
-const TICK: Duration = Duration::from_millis(2);
+/// How often the watcher wakes up: late wake-ups shorter than this are not resolved. Not
+/// shorter: each wake-up preempts the processes under test, and under User-Mode Linux the
+/// switch is charged to them. At 2 ms the watcher doubled the CPU time the supervisor and the
+/// vehicle seemed to take (62 % of the guest's CPU at x5, against 35 % at 10 ms and 30 %
+/// without it), and the soak's CPU budget sent it to x2.
+const TICK: Duration = Duration::from_millis(10);
 /// Late wake-ups recorded as stalls (shorter ones are scheduling noise).
 const RECORD_OVER: Duration = Duration::from_millis(10);
 /// Attempts of a timing-sensitive test before an environment error.
 pub const ATTEMPTS: u32 = 3;
 /// Share of a window's time the watcher may lose to late wake-ups before the machine, not the
-/// test, is the suspect: healthy guests show 3-8 % (the flood test's sender included); a host
+/// test, is the suspect: healthy guests show 2-3 % (8-9 % with a 2 ms tick); a host
 /// whose other tenants take a third of the time (40 % seen on a shared CI machine, in hundreds of
 /// 10-500 ms stalls, none alone beyond a tolerance) is not a vehicle computer.
 const STOLEN_LIMIT: f64 = 0.20;
