@@ -62,6 +62,19 @@ pub enum AvoidError {
         distance_m: f64,
         required_m: f64,
     },
+    /// No curvature-bounded path gets past these circles (inflated; the search planner's
+    /// verdict, after the tri-circular arc could not be used).
+    #[error(
+        "route blocked from s = {from_s_m:.3} m to {to_s_m:.3} m by obstacle(s) {members:?} (inflated circles (x, y, r) {circles:.3?}); narrowest gap between them {}",
+        narrowest_gap_m.map_or_else(|| "n/a (one circle)".to_string(), |g| format!("{g:.3} m"))
+    )]
+    Blocked {
+        members: Vec<usize>,
+        circles: Vec<(f64, f64, f64)>,
+        from_s_m: f64,
+        to_s_m: f64,
+        narrowest_gap_m: Option<f64>,
+    },
     #[error("vehicle_s_m = {value} is out of range; allowed 0..={length_m} (the path length)")]
     BadVehiclePosition { value: f64, length_m: f64 },
     #[error("re-planned path is invalid: {0}")]
@@ -244,7 +257,8 @@ impl TriArc {
 pub struct PlannedDetour {
     /// Index of the line segment in the original path.
     pub segment_index: usize,
-    pub tri_arc: TriArc,
+    /// The tri-circular arc; `None` for a detour found by the search planner (`search.rs`).
+    pub tri_arc: Option<TriArc>,
     /// Inflated (possibly merged) obstacle the detour avoids.
     pub obstacle: InflatedObstacle,
     /// Arc length where the detour leaves / rejoins the lane, on the original path.
@@ -268,6 +282,8 @@ pub struct Replan {
     /// Smallest sampled (distance − R_i) over the path and all obstacles (≥ 0 up to rounding);
     /// +∞ with no obstacles.
     pub min_clearance_m: f64,
+    /// Where the route now ends, when its end lay inside an obstacle (original arc length).
+    pub shortened_at_m: Option<f64>,
 }
 
 /// Tolerance on clearance: the detour's peak touches R_i exactly, up to rounding.
@@ -405,6 +421,17 @@ pub fn plan_inflated(
                 let a = circles.swap_remove(i);
                 circles.push(merge_two(a, b, raw, params.inflation_m())?);
                 circles = super::obstacle::merge_overlapping(circles, raw, params.inflation_m())?;
+            }
+            Err(
+                e @ (AvoidError::ObstacleOnTurn { .. }
+                | AvoidError::DetourOutsideLine { .. }
+                | AvoidError::ClearanceViolated { .. }),
+            ) => {
+                // Where the paper's detour does not fit, the search planner looks for a path.
+                tracing::info!(tri_arc = %e, "tri-circular arc does not fit; searching");
+                return super::search::plan(path, &circles, params, None).inspect_err(|e| {
+                    tracing::warn!(%e, "re-planning refused");
+                });
             }
             Err(e) => {
                 tracing::warn!(%e, "re-planning refused");
@@ -566,7 +593,7 @@ fn build(
                 .sum::<f64>();
             detours.push(PlannedDetour {
                 segment_index: i,
-                tri_arc: req.tri,
+                tri_arc: Some(req.tri),
                 obstacle: circles[req.circle].clone(),
                 original_start_s_m: knots[i].1 + u0,
                 original_end_s_m: knots[i].1 + u1,
@@ -603,6 +630,7 @@ fn build(
         detours,
         obstacles: circles.to_vec(),
         min_clearance_m: worst.map_or(f64::INFINITY, |w| w.0),
+        shortened_at_m: None,
     })
 }
 

@@ -7,4 +7,5 @@ pub mod lawnmower;
 pub mod obstacle;
 pub mod path;
 pub mod replan;
+pub mod search;
 pub mod terrain;

@@ -54,6 +54,11 @@ impl Segment {
     }
 
     /// Pose reached after travelling `s` (0..=length) along the segment from `start`.
+    /// The pose `s` along this segment when it starts at `start`.
+    pub fn advance_from(&self, start: Pose, s: f64) -> Pose {
+        self.advance(start, s)
+    }
+
     fn advance(&self, start: Pose, s: f64) -> Pose {
         match *self {
             Segment::Line { .. } => {

@@ -214,14 +214,20 @@ mod tests {
     }
 
     #[test]
-    fn obstacle_on_the_turn_is_refused_and_route_kept() {
+    fn obstacle_on_the_turn_is_searched_around() {
         let on_turn = Obstacle::circle(44.0, 10.0, 2.0);
         let mut r = Replanner::new(case1(), vec![on_turn], ReplanConfig::default()).unwrap();
         assert!(matches!(
             r.update(&Pose::new(20.0, 0.0, 0.0)),
-            ReplanOutcome::Refused(AvoidError::ObstacleOnTurn { .. })
+            ReplanOutcome::Replanned { .. }
         ));
-        assert_eq!(r.path(), &case1());
+        let c = crate::route::obstacle::Circle {
+            x_m: 44.0,
+            y_m: 10.0,
+            radius_m: 2.0 + ReplanConfig::default().avoid.inflation_m(),
+        };
+        let (cl, _, _) = crate::route::avoid::sampled_clearance(r.path(), &[c], 0.05).unwrap();
+        assert!(cl >= -1e-6, "{cl}");
     }
 
     #[test]

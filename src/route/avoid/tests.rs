@@ -57,7 +57,7 @@ fn centred_obstacle_with_rho_equal_r_gives_sqrt3_and_60_degrees() {
 fn check_detour(lane: Pose, length_m: f64, r: &Replan, obstacle: Circle) -> TriArc {
     assert_eq!(r.detours.len(), 1);
     let d = &r.detours[0];
-    let t = d.tri_arc;
+    let t = d.tri_arc.expect("tri-arc");
     let segs = r.path.segments();
     assert_eq!(segs.len(), 5, "{segs:?}");
     assert!(matches!(segs[0], Segment::Line { .. }) && matches!(segs[4], Segment::Line { .. }));
@@ -200,7 +200,10 @@ fn several_obstacles_on_both_lanes_are_avoided_in_arc_length_order() {
     let members: Vec<usize> = r.detours.iter().map(|d| d.obstacle.members[0]).collect();
     assert_eq!(members, vec![1, 0, 2]);
     assert_eq!(
-        r.detours.iter().map(|d| d.tri_arc.side).collect::<Vec<_>>(),
+        r.detours
+            .iter()
+            .map(|d| d.tri_arc.expect("tri-arc").side)
+            .collect::<Vec<_>>(),
         vec![Side::Right, Side::Left, Side::Right]
     );
     assert!(r.detours.windows(2).all(|w| w[0].end_s_m < w[1].start_s_m));
@@ -209,7 +212,10 @@ fn several_obstacles_on_both_lanes_are_avoided_in_arc_length_order() {
     // The second lane runs west: the obstacle at y = 29 is on its left, so it passes right (north).
     let d = &r.detours[2];
     assert_eq!(d.segment_index, 2);
-    assert!((d.tri_arc.y_o_m - 1.0).abs() < 1e-9 && (d.tri_arc.x_o_m - 60.0).abs() < 1e-9);
+    assert!(
+        (d.tri_arc.expect("tri-arc").y_o_m - 1.0).abs() < 1e-9
+            && (d.tri_arc.expect("tri-arc").x_o_m - 60.0).abs() < 1e-9
+    );
     assert!(r.min_clearance_m >= -1e-9);
     for (k, o) in obs.iter().enumerate() {
         let c = Circle {
@@ -225,28 +231,25 @@ fn several_obstacles_on_both_lanes_are_avoided_in_arc_length_order() {
 fn refusals_are_typed() {
     let p = case1();
     let params = AvoidParams::default();
-    match plan(&p, &[Obstacle::circle(44.0, 12.0, 1.0)], &params).unwrap_err() {
-        AvoidError::ObstacleOnTurn {
-            segment_index,
-            members,
-            radius_m,
-            ..
-        } => {
-            assert_eq!(segment_index, 1);
-            assert_eq!(members, vec![0]);
-            assert!((radius_m - 3.9).abs() < 1e-12);
-        }
-        e => panic!("{e:?}"),
-    }
+    // On the turn: no tri-circular arc there, so the search planner finds the route.
+    let r = plan(&p, &[Obstacle::circle(44.0, 12.0, 1.0)], &params).expect("searched");
+    assert_eq!(r.detours.len(), 1);
+    assert!(r.detours[0].tri_arc.is_none());
+    assert!(r.min_clearance_m >= -1e-6, "{}", r.min_clearance_m);
+    // 0.1 m ahead of the start: a forward-only vehicle cannot turn away (a dead zone).
     match plan(&p, &[Obstacle::circle(4.0, 0.0, 1.0)], &params).unwrap_err() {
-        AvoidError::DetourOutsideLine {
-            segment_index,
-            start_along_m,
-            line_length_m,
+        AvoidError::Blocked {
+            members,
+            circles,
+            from_s_m,
+            narrowest_gap_m,
             ..
         } => {
-            assert_eq!(segment_index, 0);
-            assert!(start_along_m < 0.0 && line_length_m == 34.0);
+            assert_eq!(members, vec![0]);
+            assert_eq!(circles.len(), 1);
+            assert!((circles[0].2 - 3.9).abs() < 1e-12, "{circles:?}");
+            assert!(from_s_m < 0.2, "{from_s_m}");
+            assert_eq!(narrowest_gap_m, None);
         }
         e => panic!("{e:?}"),
     }
@@ -297,9 +300,9 @@ fn a_neighbour_beside_the_lane_pushes_the_detour_to_the_other_side() {
     assert!((preferred.peak_offset_m - 2.9).abs() < 1e-12);
     let r = plan(&p, &obs, &params).unwrap();
     assert_eq!(r.detours.len(), 1);
-    assert_eq!(r.detours[0].tri_arc.side, Side::Left);
+    assert_eq!(r.detours[0].tri_arc.expect("tri-arc").side, Side::Left);
     assert_eq!(r.detours[0].obstacle.members, vec![0]);
-    assert!((r.detours[0].tri_arc.peak_offset_m - 4.9).abs() < 1e-12);
+    assert!((r.detours[0].tri_arc.expect("tri-arc").peak_offset_m - 4.9).abs() < 1e-12);
     assert!(r.min_clearance_m >= -1e-9);
     // Blocked on both sides: the obstacles merge and the detour goes around all of them.
     let obs3 = [
@@ -472,7 +475,7 @@ fn case2_fixture_detour_on_case1_path() {
 /// Geometry checks for a plan whose first segment is the detoured lane starting at the origin.
 fn check_detour_prefix(r: &Replan, obstacle: Circle) -> TriArc {
     assert_eq!(r.detours.len(), 1);
-    let t = r.detours[0].tri_arc;
+    let t = r.detours[0].tri_arc.expect("tri-arc");
     let n = (r.path.length_m() / 0.05).ceil() as usize;
     for q in 0..=n {
         let p = r.path.pose_at(r.path.length_m() * q as f64 / n as f64);
