@@ -3,7 +3,7 @@
 //! [`write_outputs`] touches files.
 
 use crate::fsio::{self, Replace};
-use crate::route::avoid::{AvoidError, AvoidParams, Replan, plan};
+use crate::route::avoid::{AvoidError, AvoidParams, Replan, plan_within};
 use crate::route::obstacle::Obstacle;
 use crate::route::path::Path;
 use crate::route::terrain::{Terrain, TerrainConfig, TerrainError};
@@ -49,7 +49,7 @@ pub fn plan_route(
     avoid: &AvoidParams,
 ) -> Result<RoutePlan, PlanError> {
     let obstacles = terrain.obstacles(slope)?;
-    let replan = plan(route, &obstacles, avoid)?;
+    let replan = plan_within(route, &obstacles, avoid, Some(terrain.extent()))?;
     Ok(RoutePlan {
         original: route.clone(),
         obstacles,
@@ -94,7 +94,10 @@ pub fn route_geojson(plan: &RoutePlan, avoid: &AvoidParams) -> serde_json::Value
     let mut features = vec![json!({
         "type": "Feature",
         "properties": {"name": "re-planned route", "length_m": plan.replan.path.length_m(),
-                       "detours": plan.replan.detours.len(), "frame": "local metric (x east, y north)"},
+                       "detours": plan.replan.detours.len(),
+                       "searched_detours": plan.replan.detours.iter().filter(|d| d.tri_arc.is_none()).count(),
+                       "shortened_at_m": plan.replan.shortened_at_m,
+                       "frame": "local metric (x east, y north)"},
         "geometry": {"type": "LineString", "coordinates": coords},
     })];
     for (i, o) in plan.obstacles.iter().enumerate() {

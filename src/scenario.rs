@@ -261,6 +261,7 @@ impl Scenario {
         slope
             .validate()
             .map_err(|e| range("max_slope_deg", e.to_string(), "see message"))?;
+        let mut replan = replan;
         let obstacles = match &raw.terrain {
             None => Vec::new(),
             Some(file) => {
@@ -272,6 +273,8 @@ impl Scenario {
                 let text = read_terrain(file).map_err(terr)?;
                 let grid =
                     crate::plan::terrain_from_str(&text, file).map_err(|e| terr(e.to_string()))?;
+                // Detours stay on the mapped ground.
+                replan.bounds = Some(grid.extent());
                 grid.obstacles(&slope).map_err(|e| terr(e.to_string()))?
             }
         };

@@ -208,6 +208,25 @@ pub fn plan(args: PlanArgs) -> Result<()> {
         result.replan.path.length_m(),
         result.replan.min_clearance_m
     );
+    for d in &result.replan.detours {
+        println!(
+            "  detour {} from s = {:.2} m to {:.2} m of the original route ({:.2} m of new route)",
+            if d.tri_arc.is_some() {
+                "(tri-circular arc)"
+            } else {
+                "(searched)"
+            },
+            d.original_start_s_m,
+            d.original_end_s_m,
+            d.end_s_m - d.start_s_m
+        );
+    }
+    if let Some(at) = result.replan.shortened_at_m {
+        println!(
+            "  route shortened: it ended inside an obstacle; it now ends at s = {at:.2} m of {:.2} m",
+            result.original.length_m()
+        );
+    }
     for (i, o) in result.obstacles.iter().enumerate() {
         println!(
             "  obstacle {i}: centre ({:.2}, {:.2}) m, radius {:.2} m, inflated {:.2} m, {} cells",

@@ -306,9 +306,19 @@ pub fn plan(
     obstacles: &[Obstacle],
     params: &AvoidParams,
 ) -> Result<Replan, AvoidError> {
+    plan_within(path, obstacles, params, None)
+}
+
+/// As [`plan`], inside `bounds` (see [`plan_inflated_within`]).
+pub fn plan_within(
+    path: &Path,
+    obstacles: &[Obstacle],
+    params: &AvoidParams,
+    bounds: Option<super::search::Region>,
+) -> Result<Replan, AvoidError> {
     params.validate()?;
     let inflated = inflate_and_merge(obstacles, params.inflation_m())?;
-    plan_inflated(path, inflated, obstacles, params)
+    plan_inflated_within(path, inflated, obstacles, params, bounds)
 }
 
 /// Start pose and arc length of every segment.
@@ -406,14 +416,41 @@ enum Step {
 /// rebuild merged circles); pass `&[]` when the inflated circles have no raw source.
 pub fn plan_inflated(
     path: &Path,
-    mut circles: Vec<InflatedObstacle>,
+    circles: Vec<InflatedObstacle>,
     raw: &[Obstacle],
     params: &AvoidParams,
 ) -> Result<Replan, AvoidError> {
+    plan_inflated_within(path, circles, raw, params, None)
+}
+
+/// As [`plan_inflated`], keeping the path inside `bounds` (a survey's terrain: beyond it the
+/// slopes are unknown). A tri-circular arc that leaves the bounds is planned again by search.
+pub fn plan_inflated_within(
+    path: &Path,
+    mut circles: Vec<InflatedObstacle>,
+    raw: &[Obstacle],
+    params: &AvoidParams,
+    bounds: Option<super::search::Region>,
+) -> Result<Replan, AvoidError> {
     params.validate()?;
+    // The search works on the circles as given, not as merged for the tri-circular arcs (a
+    // merged circle covers gaps the search can use).
+    let given = circles.clone();
+    let search = |why: &dyn std::fmt::Display| {
+        tracing::info!(tri_arc = %why, "tri-circular arc does not fit; searching");
+        super::search::plan(path, &given, params, bounds)
+            .inspect_err(|e| tracing::warn!(%e, "re-planning refused"))
+    };
     loop {
         match plan_once(path, &circles, params) {
-            Ok(Step::Done(r)) => return Ok(r),
+            Ok(Step::Done(r)) => {
+                return match bounds {
+                    Some(b) if !super::search::inside(&r.path, &b, path, params.sample_step_m) => {
+                        search(&"it leaves the survey's bounds")
+                    }
+                    _ => Ok(r),
+                };
+            }
             Ok(Step::Merge(i, j)) => {
                 // Each merge removes one circle, so the loop ends.
                 let (i, j) = (i.min(j), i.max(j));
@@ -428,10 +465,7 @@ pub fn plan_inflated(
                 | AvoidError::ClearanceViolated { .. }),
             ) => {
                 // Where the paper's detour does not fit, the search planner looks for a path.
-                tracing::info!(tri_arc = %e, "tri-circular arc does not fit; searching");
-                return super::search::plan(path, &circles, params, None).inspect_err(|e| {
-                    tracing::warn!(%e, "re-planning refused");
-                });
+                return search(&e);
             }
             Err(e) => {
                 tracing::warn!(%e, "re-planning refused");

@@ -6,7 +6,7 @@
 //! vehicle is already tracking.
 
 use crate::model::Pose;
-use crate::route::avoid::{AvoidError, AvoidParams, plan};
+use crate::route::avoid::{AvoidError, AvoidParams, plan_within};
 use crate::route::obstacle::Obstacle;
 use crate::route::path::Path;
 use serde::Deserialize;
@@ -34,6 +34,10 @@ pub struct ReplanConfig {
     pub look_ahead_m: f64,
     /// Vehicle width, margin and minimum turning radius of the detour.
     pub avoid: AvoidParams,
+    /// Where a detour may go: the terrain's extent (set from the scenario's terrain file, not
+    /// configured), widened to hold the route.
+    #[serde(skip)]
+    pub bounds: Option<crate::route::search::Region>,
 }
 
 impl Default for ReplanConfig {
@@ -41,6 +45,7 @@ impl Default for ReplanConfig {
         Self {
             look_ahead_m: 40.0,
             avoid: AvoidParams::default(),
+            bounds: None,
         }
     }
 }
@@ -142,7 +147,7 @@ impl Replanner {
             .filter(|(_, t)| **t)
             .map(|(o, _)| o.clone())
             .collect();
-        match plan(&self.original, &known, &self.cfg.avoid) {
+        match plan_within(&self.original, &known, &self.cfg.avoid, self.cfg.bounds) {
             Ok(r) => {
                 tracing::info!(
                     obstacles = known.len(),

@@ -143,6 +143,28 @@ impl Region {
             && (self.min_y_m..=self.max_y_m).contains(&p.y_m)
     }
 
+    /// The smallest box holding both.
+    pub fn union(self, o: Region) -> Self {
+        Self {
+            min_x_m: self.min_x_m.min(o.min_x_m),
+            min_y_m: self.min_y_m.min(o.min_y_m),
+            max_x_m: self.max_x_m.max(o.max_x_m),
+            max_y_m: self.max_y_m.max(o.max_y_m),
+        }
+    }
+
+    /// The box around `path` (sampled every `step_m`).
+    pub fn of_path(path: &Path, step_m: f64) -> Self {
+        let n = (path.length_m() / step_m).ceil().max(1.0) as usize;
+        Self::around(
+            (0..=n).map(|k| {
+                let p = path.pose_at(path.length_m() * k as f64 / n as f64);
+                (p.x_m, p.y_m)
+            }),
+            0.0,
+        )
+    }
+
     fn around(points: impl Iterator<Item = (f64, f64)>, pad_m: f64) -> Self {
         let mut r = Self {
             min_x_m: f64::INFINITY,
@@ -393,8 +415,21 @@ fn narrowest_gap(circles: &[Circle]) -> Option<(f64, usize, usize)> {
     best
 }
 
+/// The region a re-planned path may use: `bounds` (a terrain's extent) widened to hold the
+/// original route (where the route goes is allowed, terrain or not).
+fn allowed(bounds: Region, original: &Path, step_m: f64) -> Region {
+    bounds.union(Region::of_path(original, step_m))
+}
+
+/// Whether `path` stays inside `bounds` widened to hold `original` (see [`allowed`]).
+pub fn inside(path: &Path, bounds: &Region, original: &Path, step_m: f64) -> bool {
+    let r = allowed(*bounds, original, step_m);
+    let n = (path.length_m() / step_m).ceil().max(1.0) as usize;
+    (0..=n).all(|k| r.contains(&path.pose_at(path.length_m() * k as f64 / n as f64)))
+}
+
 /// Re-plans `path` around the inflated `circles` by search (see the module docs), inside
-/// `bounds` when given (a survey's terrain extent).
+/// `bounds` when given (a survey's terrain extent, widened to hold the route itself).
 pub fn plan(
     path: &Path,
     circles: &[InflatedObstacle],
@@ -402,6 +437,7 @@ pub fn plan(
     bounds: Option<Region>,
 ) -> Result<Replan, AvoidError> {
     params.validate()?;
+    let bounds = bounds.map(|b| allowed(b, path, params.sample_step_m));
     let rho = params.min_turn_radius_m;
     let limits = SearchLimits::for_radius(rho);
     let plain: Vec<Circle> = circles.iter().map(|c| c.circle).collect();

@@ -160,6 +160,16 @@ impl Terrain {
         (self.west_m, self.south_m)
     }
 
+    /// The grid's outer extent (the slopes beyond it are unknown).
+    pub fn extent(&self) -> crate::route::search::Region {
+        crate::route::search::Region {
+            min_x_m: self.west_m,
+            min_y_m: self.south_m,
+            max_x_m: self.west_m + self.ncols as f64 * self.cell_size_m,
+            max_y_m: self.south_m + self.nrows as f64 * self.cell_size_m,
+        }
+    }
+
     /// Value of a cell, `None` for NODATA or out of the grid.
     pub fn z_m(&self, row: usize, col: usize) -> Option<f64> {
         if row >= self.nrows || col >= self.ncols {

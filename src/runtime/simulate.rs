@@ -54,12 +54,18 @@ pub struct VehicleSummary {
 /// Lateness of the vehicle node's wake-ups: the node stands for the vehicle's own computers,
 /// which nothing holds back, so a test reads here how far the machine (or the supervisor above
 /// it on a one-CPU test guest) delayed what stands for the vehicle.
-#[derive(Debug, Clone, Copy, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize)]
 pub struct WakeLateness {
     pub max_ms: f64,
     /// Wake-ups 50 ms or more late.
     pub over_50ms: u64,
+    /// The first [`LATE_KEPT`] of them: (when it was due, wall clock s since the Unix epoch;
+    /// ms late), so that a test can tell whether the node was held back at the moment it judges.
+    pub late: Vec<(f64, f64)>,
 }
+
+/// Late wake-ups listed with their time in [`WakeLateness::late`].
+pub const LATE_KEPT: usize = 256;
 
 impl WakeLateness {
     fn record(&mut self, late: Duration) {
@@ -67,6 +73,14 @@ impl WakeLateness {
         self.max_ms = self.max_ms.max(ms);
         if ms >= 50.0 {
             self.over_50ms += 1;
+            if self.late.len() < LATE_KEPT {
+                // A wall clock read only for a wake-up this late (rare; a system call each).
+                let due = std::time::SystemTime::now()
+                    .checked_sub(late)
+                    .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                    .map_or(0.0, |d| d.as_secs_f64());
+                self.late.push((due, ms));
+            }
         }
     }
 }

@@ -292,9 +292,26 @@ fn a_command_replayed_after_a_restart_is_refused_and_a_killed_supervisor_stops_t
                 rest_after,
                 speed_at_last
             );
-            assert!(braked_after <= 0.25 + 0.1 + 0.1, "{braked_after} s");
             vehicle.signal("-TERM");
             let v = vehicle.json(Duration::from_secs(10));
+            // The braking is the vehicle node's own reaction (its drive's watchdog). Late by
+            // no more than the node itself woke late between the last setpoint and the braking
+            // (its summary lists its late wake-ups) is the machine's: on the vehicle the drive
+            // is a computer of its own. A CI run beside a compile saw 0.457 s with the stall
+            // watcher at 13 ms at worst.
+            let bound = 0.25 + 0.1 + 0.1;
+            if braked_after > bound {
+                let held_ms = vehicle_late_between(&v, last_at, braking.at);
+                let excess_ms = (braked_after - bound) * 1e3;
+                assert!(
+                    held_ms < excess_ms,
+                    "{}: the drive braked {braked_after:.3} s after the last setpoint (bound {bound} s), and the vehicle node woke {held_ms:.0} ms late in between",
+                    crate::stall::STALLED
+                );
+                panic!(
+                    "the drive braked {braked_after:.3} s after the last setpoint (bound {bound} s); the vehicle node woke at most {held_ms:.0} ms late in between: not a held-back vehicle"
+                );
+            }
             assert!(
                 v["vehicle"]["setpoint_timeouts"].as_u64() >= Some(1),
                 "{}",

@@ -778,6 +778,26 @@ pub fn run_10hz(iface: &str, k: &str, safety: Option<&str>) -> Proc {
 /// are the test machine's, not benthic's. A supervisor busy for that long would show it in its
 /// own ticks (one loop: a tick waits for whatever the loop does), so its worst tick must be
 /// under half the node's delay for the machine to take the blame.
+/// The vehicle node's worst wake-up lateness (ms) among those due between `from` and `to`
+/// (wall clock), from its summary's list of wake-ups 50 ms or more late; 0 when none.
+pub fn vehicle_late_between(v: &Value, from: SystemTime, to: SystemTime) -> f64 {
+    let secs = |t: SystemTime| {
+        t.duration_since(SystemTime::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64())
+    };
+    let (a, b) = (secs(from), secs(to));
+    v["wake"]["late"]
+        .as_array()
+        .map(|l| {
+            l.iter()
+                .filter_map(|e| Some((e[0].as_f64()?, e[1].as_f64()?)))
+                .filter(|&(due, ms)| due + ms / 1e3 >= a && due <= b)
+                .map(|(_, ms)| ms)
+                .fold(0.0, f64::max)
+        })
+        .unwrap_or(0.0)
+}
+
 pub struct HeldBack {
     vehicle_ms: f64,
     supervisor_ms: Option<f64>,

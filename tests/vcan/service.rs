@@ -10,7 +10,7 @@ use std::os::unix::net::UnixDatagram;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 /// A `benthic run` child with extra environment, killed if the test fails before collecting it.
 struct Run(Option<Child>);
@@ -80,12 +80,71 @@ impl Drop for Run {
     }
 }
 
+/// SO_TIMESTAMP on the notify socket: each datagram carries the kernel's time of arrival. The
+/// reader thread is an ordinary process beside two real-time ones, and on a loaded guest it
+/// read pings up to ~0.4 s after they came (a ping gap of 0.88 s that the supervisor never
+/// made), so the arrival, not the read, is what the test times.
+fn kernel_timestamps(sock: &UnixDatagram) {
+    use std::os::fd::AsRawFd;
+    let on: libc::c_int = 1;
+    // SAFETY: setsockopt on an open socket with a valid int option.
+    let rc = unsafe {
+        libc::setsockopt(
+            sock.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_TIMESTAMP,
+            (&on as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    assert_eq!(rc, 0, "SO_TIMESTAMP: {}", std::io::Error::last_os_error());
+}
+
+/// One datagram and when the kernel received it (mapped onto `Instant`; `None` when the
+/// datagram carries no stamp).
+fn recv_stamped(sock: &UnixDatagram, buf: &mut [u8]) -> std::io::Result<(usize, Option<Instant>)> {
+    use std::os::fd::AsRawFd;
+    let mut iov = libc::iovec {
+        iov_base: buf.as_mut_ptr().cast(),
+        iov_len: buf.len(),
+    };
+    let mut control = [0u64; 16];
+    // SAFETY: zeroed msghdr is a valid empty header; its pointers are set to live buffers.
+    let mut msg: libc::msghdr = unsafe { std::mem::zeroed() };
+    msg.msg_iov = &mut iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = control.as_mut_ptr().cast();
+    msg.msg_controllen = std::mem::size_of_val(&control) as _;
+    // SAFETY: recvmsg into the buffers described by `msg`, which outlive the call.
+    let n = unsafe { libc::recvmsg(sock.as_raw_fd(), &mut msg, 0) };
+    if n < 0 {
+        return Err(std::io::Error::last_os_error());
+    }
+    let (now, wall_now) = (Instant::now(), SystemTime::now());
+    let mut at = None;
+    // SAFETY: CMSG_* walk the control buffer recvmsg filled, within msg_controllen.
+    unsafe {
+        let mut c = libc::CMSG_FIRSTHDR(&msg);
+        while !c.is_null() {
+            if (*c).cmsg_level == libc::SOL_SOCKET && (*c).cmsg_type == libc::SCM_TIMESTAMP {
+                let tv: libc::timeval = std::ptr::read_unaligned(libc::CMSG_DATA(c).cast());
+                let stamp = SystemTime::UNIX_EPOCH
+                    + Duration::new(tv.tv_sec as u64, tv.tv_usec as u32 * 1000);
+                at = Some(now - wall_now.duration_since(stamp).unwrap_or_default());
+            }
+            c = libc::CMSG_NXTHDR(&msg, c);
+        }
+    }
+    Ok((n as usize, at))
+}
+
 /// The service manager's end of NOTIFY_SOCKET: every datagram's lines with their arrival time.
 struct NotifySocket {
     path: std::path::PathBuf,
     got: Arc<Mutex<Vec<(Instant, String)>>>,
     /// Reads that timed out on an empty socket: one after a moment means all before it was read.
     idle_reads: Arc<AtomicU64>,
+    unstamped: Arc<AtomicU64>,
 }
 
 impl NotifySocket {
@@ -96,17 +155,23 @@ impl NotifySocket {
         let sock = UnixDatagram::bind(&path).expect("bind the notify socket");
         sock.set_read_timeout(Some(Duration::from_millis(200)))
             .expect("timeout");
+        kernel_timestamps(&sock);
         let got = Arc::new(Mutex::new(Vec::new()));
         let g = got.clone();
         let idle_reads = Arc::new(AtomicU64::new(0));
         let idle = idle_reads.clone();
+        let unstamped_reads = Arc::new(AtomicU64::new(0));
+        let unstamped = unstamped_reads.clone();
         std::thread::spawn(move || {
             let mut buf = [0u8; 4096];
             // Ends with the test process.
             loop {
-                match sock.recv(&mut buf) {
-                    Ok(n) => {
-                        let at = Instant::now();
+                match recv_stamped(&sock, &mut buf) {
+                    Ok((n, stamp)) => {
+                        if stamp.is_none() {
+                            unstamped.fetch_add(1, Ordering::SeqCst);
+                        }
+                        let at = stamp.unwrap_or_else(Instant::now);
                         let text = String::from_utf8_lossy(&buf[..n]).to_string();
                         let mut g = g.lock().expect("lock");
                         for line in text.lines() {
@@ -123,7 +188,13 @@ impl NotifySocket {
             path,
             got,
             idle_reads,
+            unstamped: unstamped_reads,
         }
+    }
+
+    /// Datagrams without a kernel timestamp (timed at their read instead).
+    fn unstamped(&self) -> u64 {
+        self.unstamped.load(Ordering::SeqCst)
     }
 
     /// Every line sent before now, once the sender has exited: waits until the reader thread
@@ -269,6 +340,11 @@ fn notify_socket_ready_after_sensors_watchdog_at_rate_and_silent_after_a_hang() 
                 silent_s
             );
             assert!(gaps.len() >= 8, "{} pings", before.len());
+            assert_eq!(
+                notify.unstamped(),
+                0,
+                "datagrams without a kernel timestamp"
+            );
             assert!((mean - 0.5).abs() <= 0.05, "mean interval {mean}");
             assert!(
                 max <= 0.75,
