@@ -31,11 +31,13 @@ pub struct SearchLimits {
 
 impl SearchLimits {
     pub fn for_radius(rho_m: f64) -> Self {
+        // A step of 22.5° at the turning radius leaves its cell whichever way it turns; a
+        // finer grid (ρ/10, 72 headings) ran out of states in front of a merged 12 m circle.
         Self {
-            cell_m: (rho_m / 10.0).clamp(0.25, 2.0),
-            heading_bins: 72,
-            step_m: (rho_m * std::f64::consts::PI / 16.0).clamp(0.5, 5.0),
-            max_expansions: 60_000,
+            cell_m: (rho_m / 5.0).clamp(0.25, 4.0),
+            heading_bins: 32,
+            step_m: (rho_m * std::f64::consts::PI / 8.0).clamp(0.5, 10.0),
+            max_expansions: 100_000,
         }
     }
 }

@@ -118,3 +118,108 @@ fn bad_terrain_file_names_line_and_column() {
     // (stderr also carries a timestamp, so loose digit checks would always pass).
     assert!(err.contains("bad.asc:8:3:"), "{err}");
 }
+
+/// The awkward maps of tests/data/awkward/ (scripts/make-awkward-grids.py): obstacles at a lane
+/// end, on the turn, at the survey's edge, a ridge and NODATA where lanes end, two mounds
+/// crowding a lane. Each gives a route (searched where the tri-circular arc cannot fit,
+/// shortened where the route ends in an obstacle), clear of every inflated obstacle, with no
+/// arc tighter than the turning radius, on the mapped ground; and closed loop over it, MPC+AKF
+/// keeps its footprint clear and within 0.6 m of the re-planned route.
+#[test]
+fn awkward_maps_always_give_a_clear_route_that_the_vehicle_tracks() {
+    use benthic::route::avoid::AvoidParams;
+    use benthic::route::path::Segment;
+    use benthic::route::terrain::TerrainConfig;
+    let case1 = Scenario::builtin("case1").unwrap();
+    let avoid = AvoidParams {
+        margin_m: 1.0,
+        min_turn_radius_m: 10.0,
+        ..AvoidParams::default()
+    };
+    let slope = TerrainConfig {
+        max_slope_deg: 10.0,
+    };
+    // (grid, searched detours, shortened)
+    let expect = [
+        ("lane-end", 1, false),
+        ("in-turn", 1, false),
+        ("survey-edge", 0, false),
+        ("ridge-return-lane", 0, true),
+        ("nodata-lane-end", 0, true),
+        ("crowded-lane", 1, false),
+    ];
+    for (name, searched, shortened) in expect {
+        let file = format!(
+            "{}/tests/data/awkward/{name}.asc",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let text = std::fs::read_to_string(&file).unwrap();
+        let terrain = benthic::plan::terrain_from_str(&text, &file).unwrap();
+        let p = benthic::plan::plan_route(&terrain, &case1.path, &slope, &avoid)
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let r = &p.replan;
+        let n_searched = r.detours.iter().filter(|d| d.tri_arc.is_none()).count();
+        eprintln!(
+            "{name}: {} obstacle(s), {} detour(s) ({n_searched} searched), route {:.2} -> {:.2} m, shortened at {:?}, clearance {:.3} m",
+            p.obstacles.len(),
+            r.detours.len(),
+            p.original.length_m(),
+            r.path.length_m(),
+            r.shortened_at_m,
+            r.min_clearance_m
+        );
+        assert_eq!(n_searched, searched, "{name}");
+        assert_eq!(r.shortened_at_m.is_some(), shortened, "{name}");
+        assert!(r.min_clearance_m >= -1e-6, "{name}: {}", r.min_clearance_m);
+        for s in r.path.segments() {
+            if let Segment::Arc { radius_m, .. } = s {
+                assert!(*radius_m >= 10.0 - 1e-9, "{name}: arc of {radius_m} m");
+            }
+        }
+        let e = terrain.extent();
+        for k in 0..=(r.path.length_m() * 10.0) as usize {
+            let q = r.path.pose_at(k as f64 / 10.0);
+            assert!(
+                q.x_m >= e.min_x_m
+                    && q.x_m <= e.max_x_m
+                    && q.y_m >= e.min_y_m
+                    && q.y_m <= e.max_y_m,
+                "{name}: off the map at {q:?}"
+            );
+        }
+        // Closed loop: Case 2's settings over this terrain, for as many cycles as the
+        // re-planned route is long at 1 m/s.
+        let scenario = include_str!("../../scenarios/case2.toml")
+            .replace(
+                "terrain = \"case2-terrain.asc\"",
+                &format!("terrain = {file:?}"),
+            )
+            .replace(
+                "cycles = 106",
+                &format!("cycles = {}", r.path.length_m().floor() as usize),
+            );
+        let s = Scenario::from_toml_str_with(&scenario, name, &|f: &str| {
+            std::fs::read_to_string(f).map_err(|e| e.to_string())
+        })
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let run = run_closed_loop(
+            &s,
+            ControllerChoice::MpcAkf,
+            true,
+            &Calibration::paper_2024(),
+            &ManualClock::default(),
+        )
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let clearance = run.min_clearance_m.unwrap_or(f64::INFINITY);
+        eprintln!(
+            "{name} MPC+AKF: max {:.3} m rms {:.3} m, footprint clearance {clearance:.3} m, final {:?}",
+            run.tracking.max_m, run.tracking.rms_m, run.final_mode
+        );
+        assert!(clearance > 0.0, "{name}: footprint clearance {clearance}");
+        assert!(
+            run.tracking.max_m <= 0.6,
+            "{name}: max {}",
+            run.tracking.max_m
+        );
+    }
+}
