@@ -486,6 +486,18 @@ fn listen_to(
     );
 }
 
+/// Closed loops the canplayer test records at most to find an original clear of its ticks.
+const ORIGINALS: usize = 5;
+/// How far from a tick (wall ms) the inputs of an original, and of its replay, must arrive.
+const CLEAR_OF_TICK_MS: f64 = 5.0;
+
+/// Whether a phase (ms after a tick, any value) is at least [`CLEAR_OF_TICK_MS`] from a tick.
+fn clear_of_tick(phase_ms: f64) -> bool {
+    let p = LISTEN_PERIOD.as_secs_f64() * 1e3;
+    let d = phase_ms.rem_euclid(p);
+    (0.0..p).contains(&phase_ms) && d >= CLEAR_OF_TICK_MS && p - d >= CLEAR_OF_TICK_MS
+}
+
 /// How far (wall ms, of the 50 ms period) the replay may start off the original's tick phase:
 /// 10 ms wall is 20 ms of mission, a 2 cm reference offset.
 const PHASE_TOL_MS: f64 = 10.0;
@@ -548,11 +560,70 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
             let _a = Vcan::new("bvcan9");
             let d = dir();
             let orig = d.path().join("orig.log");
-            let (rs, vs) = closed_loop(
-                "bvcan9",
-                TEN_HZ_30S,
-                &["--candump", &orig.display().to_string()],
-            );
+            // An original whose inputs reached it within CLEAR_OF_TICK_MS of its ticks is no
+            // reference: which tick took each frame was the guest's jitter, and no replay can
+            // repeat it (two CI runs at phase 44.3 and 47.0 ms of 50 failed with mean
+            // 0.31-0.34 rad/s; all others passed with 0.01-0.12). Nor is a replay that lands
+            // that near them. Another original is recorded, at most ORIGINALS times.
+            let mut tries = Vec::new();
+            // The replay's start-up correction, learnt across originals.
+            let mut correction_ms = 0.0;
+            let (rs, vs, a, b, ls, phase, phase_err, input_log) = loop {
+                assert!(
+                    tries.len() < ORIGINALS,
+                    "{ENVIRONMENT}: in {ORIGINALS} closed loops the inputs (or their replay) reached the supervisor within {CLEAR_OF_TICK_MS} ms of its ticks: {tries:?} (phase, replay phase; ms of 50)"
+                );
+                let (rs, vs) = closed_loop(
+                    "bvcan9",
+                    TEN_HZ_30S,
+                    &["--candump", &orig.display().to_string()],
+                );
+                let phase = input_phase(&orig);
+                let phase_ms = phase.as_secs_f64() * 1e3;
+                if !clear_of_tick(phase_ms) {
+                    eprintln!(
+                        "canplayer: the original's inputs came {phase_ms:.1} ms after its ticks (of 50): recording another"
+                    );
+                    tries.push((phase_ms, f64::NAN));
+                    continue;
+                }
+                // The vehicle's side only: the inputs the supervisor received (not its
+                // setpoints, status or mission progress).
+                let text = std::fs::read_to_string(&orig).expect("log");
+                let inputs: String = text
+                    .lines()
+                    .filter(|l| [" 020#", " 200#", " 201#"].iter().all(|id| !l.contains(id)))
+                    .map(|l| format!("{l}\n"))
+                    .collect();
+                let input_log = d.path().join("inputs.log");
+                std::fs::write(&input_log, inputs).expect("write");
+                let (b, ls, phase_err) = listen_to(
+                    &input_log,
+                    "bvcan10",
+                    d.path(),
+                    &[],
+                    phase,
+                    &mut correction_ms,
+                );
+                if !clear_of_tick(phase_ms + phase_err) {
+                    eprintln!(
+                        "canplayer: the replay reached the listener {:.1} ms after its ticks (of 50): recording another original",
+                        phase_ms + phase_err
+                    );
+                    tries.push((phase_ms, phase_ms + phase_err));
+                    continue;
+                }
+                break (
+                    rs,
+                    vs,
+                    enabled_setpoints(&orig),
+                    b,
+                    ls,
+                    phase,
+                    phase_err,
+                    input_log,
+                );
+            };
             let orig_setpoints = all_setpoints(&orig);
             let first_enabled = orig_setpoints.iter().position(|e| *e);
             let gaps = first_enabled.map_or(0, |f| {
@@ -566,30 +637,6 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                 rs["mode_ticks"],
                 rs["stop_reason"],
                 vs["final_status_mode"]
-            );
-            // The vehicle's side only: the inputs the supervisor received (not its setpoints,
-            // status or mission progress).
-            let text = std::fs::read_to_string(&orig).expect("log");
-            let inputs: String = text
-                .lines()
-                .filter(|l| [" 020#", " 200#", " 201#"].iter().all(|id| !l.contains(id)))
-                .map(|l| format!("{l}\n"))
-                .collect();
-            let input_log = d.path().join("inputs.log");
-            std::fs::write(&input_log, inputs).expect("write");
-
-            let phase = input_phase(&orig);
-            let mut correction_ms = 0.0;
-            let (a, (b, ls, phase_err)) = (
-                enabled_setpoints(&orig),
-                listen_to(
-                    &input_log,
-                    "bvcan10",
-                    d.path(),
-                    &[],
-                    phase,
-                    &mut correction_ms,
-                ),
             );
             let cmp = compare(&a, &b);
             let Comparison {
