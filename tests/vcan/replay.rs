@@ -573,6 +573,8 @@ fn canplayer_replay_onto_vcan_gives_the_original_setpoints() {
                     tries.len() < ORIGINALS,
                     "{ENVIRONMENT}: in {ORIGINALS} closed loops the inputs (or their replay) reached the supervisor within {CLEAR_OF_TICK_MS} ms of its ticks: {tries:?} (phase, replay phase; ms of 50)"
                 );
+                // A second original replaces the first (`run --candump` refuses an existing file).
+                let _ = std::fs::remove_file(&orig);
                 let (rs, vs) = closed_loop(
                     "bvcan9",
                     TEN_HZ_30S,
